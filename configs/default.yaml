@@ -45,6 +45,7 @@ train:
   batch_size: 4          # per process (the paper: 4)
   lr: 2.0e-4             # Adam learning rate (the paper: 2e-4)
   betas: [0.9, 0.999]    # Adam betas (the paper)
+  ray_lr_scale: 1.0      # learning rate of the ray-surface decoder = lr * this (CPU runs are ~100x shorter than the paper's)
   ssim_alpha: 0.85       # alpha of eq. 5
   smooth_weight: 0.001   # lambda_d of eq. 4
   automask: true         # monodepth2 auto-masking of static pixels

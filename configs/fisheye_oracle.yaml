@@ -17,6 +17,8 @@ data:
     val_frames: 24
     val_start: 300.0
     seed: 0
+    pan_deg: 8.0         # the camera looks around (yaw +-8 deg, pitch +-3 deg): rotation makes the
+    nod_deg: 3.0         # camera model observable (nrs_lite.synth.drive)
 model:
   camera_mode: oracle
 train:

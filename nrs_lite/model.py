@@ -150,20 +150,15 @@ class NRSModel(nn.Module):
         exact for ``template_known`` and close while the residual is small; where the template cannot
         project the point (behind its image plane) the window stays on the target pixel.
         """
-        H, W = self.height, self.width
         from nrs_lite import poses
 
         with torch.no_grad():
             P = poses.transform_points(T_ctx_from_tgt.detach(), depth.detach() * template.rays().to(depth.dtype))
-            z = P[:, 2]
-            ok = z > 1e-2 * P.norm(dim=1)
-            zs = torch.where(ok, z, torch.ones_like(z))
-            u = template.fx.view(-1, 1, 1) * P[:, 0] / zs + template.cx.view(-1, 1, 1)
-            v = template.fy.view(-1, 1, 1) * P[:, 1] / zs + template.cy.view(-1, 1, 1)
-            ys, xs = torch.meshgrid(torch.arange(H, device=P.device, dtype=P.dtype),
-                                    torch.arange(W, device=P.device, dtype=P.dtype), indexing="ij")
-            ok = ok & torch.isfinite(u) & torch.isfinite(v)
-            return torch.stack([torch.where(ok, u, xs.expand_as(u)), torch.where(ok, v, ys.expand_as(v))], -1)
+            u, v, ok = template._project(P[:, 0], P[:, 1], P[:, 2])  # eq. 3, also outside the image
+            # grazing points (< ~0.6 deg in front of the image plane) project far away: not a centre
+            ok = ok & (P[:, 2] > 1e-2 * P.norm(dim=1)) & torch.isfinite(u) & torch.isfinite(v)
+            grid = cameras.pixel_grid(self.height, self.width, P.dtype, P.device)  # (H,W,2) pixel (u, v)
+            return torch.where(ok[..., None], torch.stack([u, v], -1), grid.expand(*u.shape, 2))
 
     def _camera(self, out: dict, flipped: torch.Tensor, B: int, device, dtype):
         """The camera of this batch: a cameras.Camera (analytic) or a RaySurface (ray modes)."""

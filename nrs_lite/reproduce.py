@@ -118,6 +118,9 @@ def data_folder(spec: dict, data_dir=DATA_DIR) -> Path:
     )
     if "val_start" in spec:
         name += f"_vs{float(spec['val_start']):g}"
+    for key, tag in (("pan_deg", "pan"), ("nod_deg", "nod")):
+        if float(spec.get(key, 0.0)):
+            name += f"_{tag}{float(spec[key]):g}"
     return Path(data_dir) / name
 
 

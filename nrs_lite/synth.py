@@ -305,13 +305,21 @@ def _rotation(yaw, pitch, roll):
     return Ry @ Rx @ Rz
 
 
-def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0) -> torch.Tensor:
+def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0, pan_deg: float = 0.0,
+          nod_deg: float = 0.0) -> torch.Tensor:
     """Camera poses cam_to_world (N,4,4) float64 of a smooth drive along the street's right lane.
 
     Speed varies smoothly between ~5.5 and ~9 m/s; the car weaves gently inside its lane (two
     sinusoids in x(z)), so heading changes by up to a few degrees; pitch and roll oscillate by
     < 1 degree (suspension) and the camera bobs by ~1 cm. Deterministic from ``scene.seed``.
     ``start`` (m) shifts the starting point along the street.
+
+    ``pan_deg`` / ``nod_deg`` add a camera that looks around: yaw oscillating by +-pan_deg (period
+    3.1 s) and pitch by +-nod_deg (period 2.3 s). Rotation is what makes the camera model observable
+    from video: under pure forward translation every point moves along its epipolar line through
+    the focus of expansion by an amount set by its unknown depth, so any monotone radial profile of
+    the rays explains the flow with a suitably distorted depth; rotational flow does not depend on
+    depth and pins the profile down (sec. 4.3 learns the rays from exactly this signal).
     """
     if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1:
         raise ValueError(f"expected n_frames to be a positive int, got {n_frames!r}")
@@ -334,7 +342,9 @@ def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0) ->
     dz = 1e-3
     yaw = torch.atan2(x_of(z + dz) - x_of(z - dz), torch.full_like(z, 2 * dz))
     yaw = yaw + 0.01 * torch.sin(2 * math.pi * t / 5.3 + ph[3])
+    yaw = yaw + math.radians(pan_deg) * torch.sin(2 * math.pi * t / 3.1 + ph[3])
     pitch = 0.008 * torch.sin(2 * math.pi * t / 2.3 + ph[4]) + 0.004 * torch.sin(2 * math.pi * t / 0.9 + ph[5])
+    pitch = pitch + math.radians(nod_deg) * torch.sin(2 * math.pi * t / 2.3 + ph[5])
     roll = 0.006 * torch.sin(2 * math.pi * t / 3.1 + ph[6])
     y = 0.01 * torch.sin(2 * math.pi * t / 1.3 + ph[7])
     T = torch.eye(4, dtype=torch.float64).repeat(n_frames, 1, 1)
@@ -933,7 +943,7 @@ def parse_size(size) -> tuple[int, int]:
 
 def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 128), seed: int = 0,
                    fps: float = 10.0, supersample: int = 2, start: float = 0.0, progress: bool = True,
-                   stop_after: int | None = None) -> Path:
+                   stop_after: int | None = None, pan_deg: float = 0.0, nod_deg: float = 0.0) -> Path:
     """Render a drive through the street with a zoo camera into the on-disk sequence format.
 
     Writes ``out``/meta.json, rgb/NNNNNN.png, depth/NNNNNN.npy (float32 (H,W) range along the
@@ -944,7 +954,8 @@ def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 12
     temporary name and moved in place with os.replace, and the manifest is updated after each
     frame, so an interrupted run leaves no half-written file; a rerun keeps every frame whose
     checksum matches the manifest and renders the rest (also when ``frames`` grows: the drive's
-    first frames do not depend on its length). ``stop_after`` renders at most that
+    first frames do not depend on its length). ``pan_deg``/``nod_deg``: the camera looks around
+    (see :func:`drive`). ``stop_after`` renders at most that
     many new frames and returns (to simulate an interruption in tests).
     Deterministic from ``seed`` (scene and drive) - bit-identical reruns on the same machine.
     """
@@ -956,7 +967,7 @@ def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 12
     root = Path(out)
     cam = zoo.make_camera(camera, height, width)
     scene = urban_canyon(seed)
-    rig = drive(scene, frames, fps=fps, start=start)
+    rig = drive(scene, frames, fps=fps, start=start, pan_deg=pan_deg, nod_deg=nod_deg)
     meta = {
         "height": height, "width": width, "fps": float(fps), "frames": frames,
         "source": f"nrs_lite.synth.urban_canyon(seed={seed}) through zoo camera {camera!r}",
@@ -967,6 +978,8 @@ def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 12
         "notes": "depth/*.npy is the range along each unit ray from its origin (origins.npy, zero "
                  "for central cameras); valid.npy marks pixels that see the world.",
     }
+    if pan_deg or nod_deg:  # (absent for a straight-looking camera: older sequences stay valid)
+        meta.update(pan_deg=float(pan_deg), nod_deg=float(nod_deg))
     meta = json.loads(json.dumps(meta))  # exactly what meta.json will hold (lists, floats)
     (root / "rgb").mkdir(parents=True, exist_ok=True)
     (root / "depth").mkdir(parents=True, exist_ok=True)

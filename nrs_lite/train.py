@@ -181,7 +181,8 @@ def generate_synthetic(root, spec: dict) -> None:
     camera = spec.get("camera", "fisheye")
     n_train, n_val = int(spec.get("train_frames", 80)), int(spec.get("val_frames", 24))
     root = Path(root)
-    synth.write_sequence(root / "train", camera=camera, frames=n_train, size=(h, w), seed=seed, start=0.0)
+    look = {"pan_deg": float(spec.get("pan_deg", 0.0)), "nod_deg": float(spec.get("nod_deg", 0.0))}
+    synth.write_sequence(root / "train", camera=camera, frames=n_train, size=(h, w), seed=seed, start=0.0, **look)
     if n_val > 0:
         # the held-out drive: the same street further on, frames never seen in training
         synth.write_sequence(root / "val", camera=camera, frames=n_val, size=(h, w), seed=seed,
@@ -332,7 +333,7 @@ class Trainer:
         if self.distributed:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=float(tr["lr"]), betas=tuple(tr["betas"]))
+        self.optimizer = torch.optim.Adam(self.param_groups(), lr=float(tr["lr"]), betas=tuple(tr["betas"]))
         pitch = None
         if self.model.mode in RAY_MODES or (self.model.mode == "oracle" and self.model.analytic is None):
             from nrs_lite import projection
@@ -356,6 +357,21 @@ class Trainer:
             self.load(self.out / CHECKPOINT)
 
     # -- setup ---------------------------------------------------------------------------------
+    def param_groups(self) -> list[dict]:
+        """Adam parameter groups: the ray-surface decoder at ``train.lr * train.ray_lr_scale``, the rest at
+        ``train.lr``. The paper trains the residual for ~100k steps (10 KITTI epochs); a CPU run has ~1k,
+        and a zero-initialised tanh head moving ~lr per step cannot bend a 90 deg template towards a
+        190 deg fisheye in that time - the scale lets it."""
+        tr = self.cfg["train"]
+        lr, scale = float(tr["lr"]), float(tr.get("ray_lr_scale", 1.0))
+        ray = self.model.depth_net.ray_decoder
+        ray_ids = {id(p) for p in ray.parameters()} if ray is not None else set()
+        rest = [p for p in self.model.parameters() if id(p) not in ray_ids]
+        groups = [{"params": rest, "lr": lr, "name": "networks"}]
+        if ray_ids:
+            groups.append({"params": list(ray.parameters()), "lr": lr * scale, "name": "ray_decoder"})
+        return groups
+
     def _device(self) -> torch.device:
         want = self.cfg["device"]
         if want == "auto":

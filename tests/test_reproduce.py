@@ -36,6 +36,11 @@ def test_every_table_config_loads(table, tmp_path):
         reproduce.row_config(spec, r, False, "synthetic", [], tmp_path, tmp_path)["data"]["root"] for r in spec["rows"]
     }
     assert len(roots) == 1
+    # the cameras look around (rotation makes the ray surface observable) and the folder says so
+    for r in spec["rows"]:
+        syn = reproduce.row_config(spec, r, False, "synthetic", [], tmp_path, tmp_path)["data"]["synthetic"]
+        assert syn["pan_deg"] > 0 and syn["nod_deg"] > 0
+    assert roots.pop().endswith(f"_pan{syn['pan_deg']:g}_nod{syn['nod_deg']:g}")
 
 
 def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monkeypatch):

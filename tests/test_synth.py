@@ -112,6 +112,24 @@ def test_drive_is_smooth_and_realistic():
         synth.drive(scene, 10_000)
 
 
+def test_looking_camera_adds_rotation_but_keeps_the_path():
+    scene = synth.urban_canyon(0)
+    straight = synth.drive(scene, 100, fps=10.0)
+    looking = synth.drive(scene, 100, fps=10.0, pan_deg=8.0, nod_deg=3.0)
+    torch.testing.assert_close(looking[:, :3, 3], straight[:, :3, 3])  # same positions, other gaze
+
+    def per_frame_rotation_deg(T):
+        R = T[1:, :3, :3].transpose(1, 2) @ T[:-1, :3, :3]
+        cos = ((R.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
+        return torch.rad2deg(torch.acos(cos))
+
+    calm, busy = per_frame_rotation_deg(straight), per_frame_rotation_deg(looking)
+    assert calm.mean() < 0.6 and busy.mean() > 2 * calm.mean() and busy.max() < 3.0
+    fwd = looking[:, :3, 2]
+    pitch = torch.rad2deg(torch.asin(-fwd[:, 1].clamp(-1, 1)))
+    assert 2.0 < pitch.abs().max() < 4.0  # nods by about nod_deg
+
+
 def test_images_are_textured_and_supersampling_antialiases():
     scene = synth.urban_canyon(0)
     cam = zoo.make_camera("pinhole", 48, 64)

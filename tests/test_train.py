@@ -311,6 +311,20 @@ def test_missing_data_is_one_line(tmp_path):
     assert "nowhere" in msg and "data.synthetic" in msg
 
 
+def test_ray_decoder_has_its_own_learning_rate(data, tmp_path):
+    trainer = Trainer(tiny(data, tmp_path / "lr", **{"train.ray_lr_scale": 25.0}))
+    groups = {g["name"]: g for g in trainer.optimizer.param_groups}
+    assert groups["ray_decoder"]["lr"] == pytest.approx(25.0 * groups["networks"]["lr"])
+    ray = {id(p) for p in trainer.model.depth_net.ray_decoder.parameters()}
+    assert {id(p) for p in groups["ray_decoder"]["params"]} == ray
+    assert not ray & {id(p) for p in groups["networks"]["params"]}
+    n = sum(len(g["params"]) for g in trainer.optimizer.param_groups)
+    assert n == len(list(trainer.model.parameters()))
+    with pytest.raises(ConfigError) as info:
+        Trainer(tiny(data, tmp_path / "lr0", **{"train.ray_lr_scale": 0}))
+    assert "ray_lr_scale" in _one_line(info.value)
+
+
 def test_known_mode_needs_intrinsics():
     with pytest.raises(ConfigError) as info:
         NRSModel({"camera_mode": "nrs_known", "height": 32, "width": 64, "camera": {"model": "ray_field"}})

@@ -3,7 +3,7 @@
 # and `data.root` itself (results/catadioptric/pinhole_dummy/run and a data folder named after data.synthetic).
 out: results/catadioptric/pinhole_dummy/run
 data:
-  root: data/synthetic/tables/catadioptric_64x96_t160_v24_s0   # the folder reproduce derives from data.synthetic
+  root: data/synthetic/tables/catadioptric_64x96_t160_v24_s0_pan8_nod3   # the folder reproduce derives from data.synthetic
   val_sequence: val             # the held-out drive, evaluated by the reproduction
   synthetic:
     camera: catadioptric
@@ -11,6 +11,8 @@ data:
     train_frames: 160
     val_frames: 24
     seed: 0
+    pan_deg: 8.0         # the camera looks around (yaw +-8 deg, pitch +-3 deg): rotation makes the
+    nod_deg: 3.0         # camera model observable (nrs_lite.synth.drive)
 model:
   camera_mode: pinhole_dummy
 train:
