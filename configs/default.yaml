@@ -39,13 +39,19 @@ model:
   max_depth: 100.0
   num_scales: 1          # multi-scale depth outputs in the loss (monodepth2 uses 4; 1 is ~2x faster)
   pretrained: false      # ImageNet ResNet18 weights (need the torchvision cache or a network)
+  ray_residual: decoder  # nrs_known / nrs_dummy: decoder = per-frame tanh residual from the ray decoder (the paper);
+                         # grid = one residual for the camera, a (H/cell x W/cell) grid upsampled bilinearly
+                         # (experimental: on the fast fisheye table it moved the rays 37 -> 29-33 deg from the
+                         # truth but pose then failed, abs rel 0.90-1.07 vs the decoder's 0.43)
+  ray_grid_cell: 8       # grid cell in pixels (ray_residual: grid)
 
 train:
   steps: 2000            # optimisation steps (schedules are fractions of this)
   batch_size: 4          # per process (the paper: 4)
   lr: 2.0e-4             # Adam learning rate (the paper: 2e-4)
   betas: [0.9, 0.999]    # Adam betas (the paper)
-  ray_lr_scale: 1.0      # learning rate of the ray-surface decoder = lr * this (CPU runs are ~100x shorter than the paper's)
+  ray_lr_scale: 1.0      # learning rate of the ray-surface decoder (or grid) = lr * this (CPU runs are ~100x shorter
+                         # than the paper's; 10 and 50 saturated the decoder's tanh and collapsed the rays)
   ssim_alpha: 0.85       # alpha of eq. 5
   smooth_weight: 0.001   # lambda_d of eq. 4
   automask: true         # monodepth2 auto-masking of static pixels

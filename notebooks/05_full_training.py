@@ -66,6 +66,13 @@ print("camera mode:", cfg["model"]["camera_mode"], "| steps:", cfg["train"]["ste
 # `Trainer(cfg)` generates the synthetic fisheye drive on first use (`nrs_lite.synth`), builds the
 # `NRSModel` in the configured camera mode (`nrs_dummy` = the paper's RS-L: dummy pinhole template
 # + learned residual) and the schedules (lambda_r, temperature, window, coarse association).
+#
+# The camera of this drive looks around while the car moves (`data.synthetic.pan_deg: 8`,
+# `nod_deg: 3`: yaw +-8 deg, pitch +-3 deg). That is not decoration: under pure forward motion every
+# point slides along its line through the focus of expansion by an amount set by its unknown depth,
+# so *any* radial profile of the rays explains the video with a suitably distorted depth map.
+# Rotational flow does not depend on depth, and it is what pins the camera model down. (Measured
+# on the fast fisheye table: NRS abs rel 0.72 on a straight-looking drive, 0.43 with the look-around.)
 
 # %%
 trainer = Trainer(cfg)

@@ -96,9 +96,20 @@ class NRSModel(nn.Module):
             raise ConfigError(f"image size: expected height and width multiples of 32, got {H}x{W}")
         self.height, self.width = H, W
         meta = self.config.get("camera")
+        residual = self.config.get("ray_residual", "decoder")
+        if residual not in ("decoder", "grid"):
+            raise ConfigError(f"model.ray_residual: expected 'decoder' or 'grid', got {residual!r}")
+        learned = mode in ("nrs_known", "nrs_dummy")
+        self.ray_grid = None
+        if learned and residual == "grid":
+            cell = int(self.config.get("ray_grid_cell", 8))
+            if cell < 1 or H % cell or W % cell:
+                raise ConfigError(f"model.ray_grid_cell: expected a divisor of {H}x{W}, got {cell!r}")
+            # one residual for the camera (not per frame): a zero (H/cell, W/cell, 3) grid, bilinearly upsampled
+            self.ray_grid = nn.Parameter(torch.zeros(1, 3, H // cell, W // cell))
         self.depth_net = DepthRayNet(
             min_depth=float(self.config.get("min_depth", 0.1)), max_depth=float(self.config.get("max_depth", 100.0)),
-            num_scales=int(self.config.get("num_scales", 1)), ray_surface=mode in ("nrs_known", "nrs_dummy"),
+            num_scales=int(self.config.get("num_scales", 1)), ray_surface=learned and residual == "decoder",
             intrinsics=mode == "pinhole_learned", pretrained=bool(self.config.get("pretrained", False)))
         self.pose_net = PoseNet()
         self.register_buffer("lambda_r", torch.tensor(1.0))
@@ -187,6 +198,10 @@ class NRSModel(nn.Module):
             m = torch.where(flipped.view(B, 1, 1, 1), m.flip(-1), m)
             return cameras.RaySurface(q, m)
         q0 = self.template.to(dtype).expand(B, 3, H, W)
+        if self.ray_grid is not None:  # the camera's own residual: the flipped image sees the flipped surface
+            r = F.interpolate(self.ray_grid.to(dtype), size=(H, W), mode="bilinear", align_corners=True)
+            q = F.normalize(q0[:1] + self.lambda_r.to(dtype) * r, dim=1).expand(B, 3, H, W)
+            return cameras.RaySurface(torch.where(flipped.view(B, 1, 1, 1), flip_rays(q), q))
         if self.mode != "nrs_dummy":
             q0 = torch.where(flipped.view(B, 1, 1, 1), flip_rays(q0), q0)
         if out["ray_residual"] is None:

@@ -365,11 +365,12 @@ class Trainer:
         tr = self.cfg["train"]
         lr, scale = float(tr["lr"]), float(tr.get("ray_lr_scale", 1.0))
         ray = self.model.depth_net.ray_decoder
-        ray_ids = {id(p) for p in ray.parameters()} if ray is not None else set()
+        ray = list(ray.parameters()) if ray is not None else [self.model.ray_grid] if self.model.ray_grid is not None else []
+        ray_ids = {id(p) for p in ray}
         rest = [p for p in self.model.parameters() if id(p) not in ray_ids]
         groups = [{"params": rest, "lr": lr, "name": "networks"}]
-        if ray_ids:
-            groups.append({"params": list(ray.parameters()), "lr": lr * scale, "name": "ray_decoder"})
+        if ray:
+            groups.append({"params": ray, "lr": lr * scale, "name": "ray_decoder"})
         return groups
 
     def _device(self) -> torch.device:

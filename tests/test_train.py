@@ -325,6 +325,30 @@ def test_ray_decoder_has_its_own_learning_rate(data, tmp_path):
     assert "ray_lr_scale" in _one_line(info.value)
 
 
+def test_grid_residual_is_one_surface_for_the_camera_and_follows_flips():
+    cfg = {"camera_mode": "nrs_dummy", "height": 32, "width": 64, "ray_residual": "grid", "ray_grid_cell": 8}
+    model = NRSModel(cfg)
+    assert model.depth_net.ray_decoder is None and tuple(model.ray_grid.shape) == (1, 3, 4, 8)
+    images = torch.rand(2, 3, 32, 64)
+    start = model.predict(images)["rays"]
+    torch.testing.assert_close(start, model.template.reshape(1, 3, 32, 64).expand(2, 3, 32, 64))  # zero grid = Q0
+    with torch.no_grad():
+        model.ray_grid.normal_(0.0, 0.3)
+    out = model.predict(images, flipped=torch.tensor([False, True]))
+    q = out["rays"]
+    assert (q[0] - start[0]).abs().max() > 0.05  # the grid moved the rays
+    torch.testing.assert_close(q[1:], flip_rays(q[:1]))  # the flipped image sees the mirrored surface
+    torch.testing.assert_close(model.predict(images.flip(0))["rays"][:1], q[:1])  # the same for every frame
+    q.sum().backward()
+    assert model.ray_grid.grad is not None and model.ray_grid.grad.abs().sum() > 0
+    with pytest.raises(ConfigError) as info:
+        NRSModel(dict(cfg, ray_grid_cell=5))
+    assert "ray_grid_cell" in _one_line(info.value)
+    with pytest.raises(ConfigError) as info:
+        NRSModel(dict(cfg, ray_residual="mlp"))
+    assert "mlp" in _one_line(info.value)
+
+
 def test_known_mode_needs_intrinsics():
     with pytest.raises(ConfigError) as info:
         NRSModel({"camera_mode": "nrs_known", "height": 32, "width": 64, "camera": {"model": "ray_field"}})
