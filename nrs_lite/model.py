@@ -78,7 +78,8 @@ class NRSModel(nn.Module):
     """Networks + camera mode. ``config`` is the ``model`` section of a run config:
 
     ``camera_mode``, ``height``, ``width``, ``min_depth``, ``max_depth``, ``num_scales``,
-    ``pretrained``, and, filled in from the data by the trainer, ``camera`` (the meta.json camera
+    ``pretrained``, ``ray_residual`` (``decoder``: the paper's per-frame tanh residual; ``grid``: one
+    learned residual grid of ``ray_grid_cell`` pixels for the camera), and, filled in from the data by the trainer, ``camera`` (the meta.json camera
     dict or None). ``true_rays``/``true_valid`` (3,H,W)/(1,H,W) are needed by ``oracle`` without
     an analytic camera; they are stored as buffers so a checkpoint is self-contained.
     """
@@ -168,7 +169,7 @@ class NRSModel(nn.Module):
             u, v, ok = template._project(P[:, 0], P[:, 1], P[:, 2])  # eq. 3, also outside the image
             # grazing points (< ~0.6 deg in front of the image plane) project far away: not a centre
             ok = ok & (P[:, 2] > 1e-2 * P.norm(dim=1)) & torch.isfinite(u) & torch.isfinite(v)
-            grid = cameras.pixel_grid(self.height, self.width, P.dtype, P.device)  # (H,W,2) pixel (u, v)
+            grid = cameras.pixel_grid(self.height, self.width, P.dtype, P.device)  # (1,H,W,2) pixel (u, v)
             return torch.where(ok[..., None], torch.stack([u, v], -1), grid.expand(*u.shape, 2))
 
     def _camera(self, out: dict, flipped: torch.Tensor, B: int, device, dtype):
