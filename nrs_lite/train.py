@@ -130,6 +130,9 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
             raise ConfigError(f"train.{key}: expected a positive integer, got {tr[key]!r}")
     if not (isinstance(tr["lr"], (int, float)) and tr["lr"] > 0):
         raise ConfigError(f"train.lr: expected a positive number, got {tr['lr']!r}")
+    scale = tr.get("ray_lr_scale", 1.0)
+    if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and scale > 0):
+        raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
     win = cfg["schedules"]["window"]
     coarse = float(cfg["schedules"].get("coarse_until", 0.0)) > 0
     for key in ("start", "end"):
