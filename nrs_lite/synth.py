@@ -319,7 +319,7 @@ def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0, pa
     from video: under pure forward translation every point moves along its epipolar line through
     the focus of expansion by an amount set by its unknown depth, so any monotone radial profile of
     the rays explains the flow with a suitably distorted depth; rotational flow does not depend on
-    depth and pins the profile down (sec. 4.3 learns the rays from exactly this signal).
+    depth and pins the profile down.
     """
     if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1:
         raise ValueError(f"expected n_frames to be a positive int, got {n_frames!r}")

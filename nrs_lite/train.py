@@ -361,10 +361,10 @@ class Trainer:
 
     # -- setup ---------------------------------------------------------------------------------
     def param_groups(self) -> list[dict]:
-        """Adam parameter groups: the ray-surface decoder at ``train.lr * train.ray_lr_scale``, the rest at
-        ``train.lr``. The paper trains the residual for ~100k steps (10 KITTI epochs); a CPU run has ~1k,
-        and a zero-initialised tanh head moving ~lr per step cannot bend a 90 deg template towards a
-        190 deg fisheye in that time - the scale lets it."""
+        """Adam parameter groups: the ray-surface decoder (or the ``ray_residual: grid``) at
+        ``train.lr * train.ray_lr_scale``, the rest at ``train.lr``. An experiment knob: the paper ramps
+        the residual in over 10 epochs (tens of thousands of steps), a CPU run has ~1k; measured on the
+        fast fisheye table, 10x and 50x saturated the tanh head and collapsed the rays (README)."""
         tr = self.cfg["train"]
         lr, scale = float(tr["lr"]), float(tr.get("ray_lr_scale", 1.0))
         ray = self.model.depth_net.ray_decoder
