@@ -491,12 +491,7 @@ def make_figures(table_name: str, rows: list[dict], configs: dict, results: Path
                 axes[k, 1].set_title("angle to the true ray (deg)", fontsize=8)
                 fig.colorbar(im, ax=axes[k, 1], fraction=0.046)
             k += 1
-        for ax in axes.ravel():
-            ax.set_xticks([])
-            ax.set_yticks([])
-        fig.tight_layout()
-        figs.append(_save(fig, results / f"{table_name}_rays.png"))
-        plt.close(fig)
+        figs.append(_save(fig, results / f"{table_name}_rays.png", bare=axes))
 
     # depth maps of the first held-out frame
     samples = _row_arrays(rows, row_dirs, "samples.npz")
@@ -517,12 +512,7 @@ def make_figures(table_name: str, rows: list[dict], configs: dict, results: Path
             v = first["valid"][0]
             axes[0, 2 + k].imshow(np.where(v, pred * scale, np.nan), cmap="turbo_r", vmin=0, vmax=vmax)
             axes[0, 2 + k].set_title(r["label"], fontsize=7)
-        for ax in axes.ravel():
-            ax.set_xticks([])
-            ax.set_yticks([])
-        fig.tight_layout()
-        figs.append(_save(fig, results / f"{table_name}_depth.png"))
-        plt.close(fig)
+        figs.append(_save(fig, results / f"{table_name}_depth.png", bare=axes))
 
     # trajectories (top view), each prediction Sim(3)-aligned to the truth
     trajs = _row_arrays(rows, row_dirs, "trajectory.npz")
@@ -544,16 +534,23 @@ def make_figures(table_name: str, rows: list[dict], configs: dict, results: Path
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend(fontsize=7)
         ax.set_title("held-out drive, top view (Sim(3)-aligned)", fontsize=9)
-        fig.tight_layout()
         figs.append(_save(fig, results / f"{table_name}_trajectory.png"))
-        plt.close(fig)
     return figs
 
 
-def _save(fig, path: Path) -> str:
+def _save(fig, path: Path, bare=None) -> str:
+    """Lay out, write atomically (temporary name, then rename) and close a figure; ``bare``: axes
+    (an array) whose ticks are removed first (image panels)."""
+    import matplotlib.pyplot as plt
+
+    for ax in [] if bare is None else bare.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=110)
     os.replace(tmp, path)
+    plt.close(fig)
     return str(path)
 
 
