@@ -124,20 +124,20 @@ plt.tight_layout()
 # learned from scratch, as without the paper's template.
 
 # %%
-def rays_of(grid, step, init):
+def rays_of(grid, step, init, template, ramp):
     r = F.interpolate(grid, size=(H, W), mode="bilinear", align_corners=True)
     if init == "template":
-        return F.normalize(q0 + lambda_r(step) * r, dim=1)
+        return F.normalize(template + ramp(step) * r, dim=1)
     return F.normalize(r, dim=1)
 
 
-def photometric_step(q, t, step):
+def photometric_step(q, t, step, temp):
     """Loss of target frame t given rays q (true depth and poses), eq. 5 with min over contexts."""
     points = ranges[t:t + 1] * q                                   # eq. 7 with the true range
     synths, masks = [], []
     for c in (t - GAP, t + GAP):
         T = (torch.linalg.inv(cam_to_world[c]) @ cam_to_world[t]).float()[None]   # T_ctx_from_tgt
-        uv, ok = projection.softmax_project(poses.transform_points(T, points), q, temperature(step),
+        uv, ok = projection.softmax_project(poses.transform_points(T, points), q, temp(step),
                                             window=WINDOW, ray_mask=mask, return_valid=True)
         synth_img, m = warp.warp(images[c:c + 1], uv, ok)
         synths.append(synth_img)
@@ -146,7 +146,11 @@ def photometric_step(q, t, step):
                                     automask=False)["loss"]
 
 
-def learn(init, seed=0):
+def learn(init, seed=0, template=None, temp=None, ramp=None):
+    """Learn the rays; template / temp / ramp default to q0, temperature and lambda_r above."""
+    template = q0 if template is None else template
+    temp = temperature if temp is None else temp
+    ramp = lambda_r if ramp is None else ramp
     g = torch.Generator().manual_seed(seed)
     shape = (1, 3, H // GRID, W // GRID)
     grid = torch.zeros(shape) if init == "template" else torch.randn(shape, generator=g)
@@ -155,14 +159,14 @@ def learn(init, seed=0):
     history = []
     for step in range(STEPS):
         t = int(torch.randint(GAP, n_frames - GAP, (), generator=g))
-        q = rays_of(grid, step, init)
-        loss = photometric_step(q, t, step)
+        q = rays_of(grid, step, init, template, ramp)
+        loss = photometric_step(q, t, step, temp)
         opt.zero_grad()
         loss.backward()
         opt.step()
         err = metrics.ray_angular_error(q.detach(), q_true, mask=mask)["mean_deg"]
         history.append((step, float(loss.detach()), err))
-    return rays_of(grid.detach(), STEPS, init), history
+    return rays_of(grid.detach(), STEPS, init, template, ramp), history
 
 
 q_template, hist_template = learn("template")
@@ -212,13 +216,7 @@ fig.colorbar(im, ax=ax, label="deg")
 
 # %%
 def ramp_experiment(end_fraction=0.5):
-    global lambda_r
-    saved = lambda_r
-    lambda_r = LinearRamp(STEPS, 0.0, 1.0, 0.0, max(end_fraction, 1e-3))
-    try:
-        _, hist = learn("template", seed=1)
-    finally:
-        lambda_r = saved
+    _, hist = learn("template", seed=1, ramp=LinearRamp(STEPS, 0.0, 1.0, 0.0, max(end_fraction, 1e-3)))
     print(f"end_fraction={end_fraction:.2f}: {hist[0][2]:.1f} -> {hist[-1][2]:.1f} deg")
     return hist[-1][2]
 
@@ -256,12 +254,7 @@ meta = camera.to_meta()
 q_known = cameras.Pinhole(meta["fx"], meta["fy"], meta["cx"], meta["cy"], H, W).rays()
 print("known-K template vs true rays:", round(metrics.ray_angular_error(q_known, q_true, mask=mask)["mean_deg"], 1),
       "deg; dummy template:", round(metrics.ray_angular_error(q0, q_true, mask=mask)["mean_deg"], 1), "deg")
-saved_q0 = q0
-q0 = q_known
-try:
-    _, hist_known = learn("template", seed=2)
-finally:
-    q0 = saved_q0
+_, hist_known = learn("template", seed=2, template=q_known)
 print(f"known-K template + residual: {hist_known[0][2]:.1f} -> {hist_known[-1][2]:.1f} deg "
       f"(dummy template + residual: {hist_template[-1][2]:.1f} deg)")
 # The known template starts much closer. The photometric loss only asks unprojection and projection
@@ -269,12 +262,8 @@ print(f"known-K template + residual: {hist_known[0][2]:.1f} -> {hist_known[-1][2
 # parallax or texture (sky, road, the rim of the circle) - compare the two error maps per pixel.
 
 # %% tags=["solution"]
-saved_t = temperature
-temperature = make_temperature(STEPS, {"start": saved_t(0), "end": saved_t(0)}, pitch)
-try:
-    _, hist_const = learn("template", seed=3)
-finally:
-    temperature = saved_t
+constant = make_temperature(STEPS, {"start": temperature(0), "end": temperature(0)}, pitch)
+_, hist_const = learn("template", seed=3, temp=constant)
 print(f"constant temperature: {hist_const[0][2]:.1f} -> {hist_const[-1][2]:.1f} deg "
       f"(annealed: {hist_template[-1][2]:.1f} deg)")
 # A wide kernel averages the uv of several rays: smooth, far-reaching gradients (often faster
