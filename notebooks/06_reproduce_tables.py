@@ -35,6 +35,7 @@
 # %%
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -344,3 +345,10 @@ held_out = next(r for r in fisheye["rows"] if r["id"] == "nrs_dummy")
 print("train abs_rel", round(on_train["depth"]["abs_rel"], 3), " held-out abs_rel", round(held_out["abs_rel"], 3))
 # A small gap is expected (same street, other buildings); a large one on a tiny training set
 # means the depth network memorised the training drive.
+
+# %% [markdown]
+# In fast mode the temporary results folder (every row's checkpoint, ~1 GB) is removed here.
+
+# %%
+if FAST:
+    shutil.rmtree(RESULTS, ignore_errors=True)
