@@ -189,7 +189,7 @@ def generate_synthetic(root, spec: dict) -> None:
     if n_val > 0:
         # the held-out drive: the same street further on, frames never seen in training
         synth.write_sequence(root / "val", camera=camera, frames=n_val, size=(h, w), seed=seed,
-                             start=float(spec.get("val_start", 300.0)))
+                             start=float(spec.get("val_start", 300.0)), **look)
 
 
 def make_datasets(cfg: dict, root: Path):

@@ -364,3 +364,15 @@ def test_cli_prints_one_line_and_exits_2(tmp_path, capsys):
     rc = main(["train", f"data.root={tmp_path / 'missing'}", f"out={tmp_path}"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.count("\n") == 0 and "missing" in err
+
+
+def test_held_out_drive_looks_around_like_the_training_drive(tmp_path):
+    # the camera motion (pan / nod) of data.synthetic applies to both drives: a held-out drive that
+    # only looks straight ahead would evaluate the pose network on motion it never trained on
+    import json
+
+    spec = dict(SPEC, train_frames=2, val_frames=2, pan_deg=8.0, nod_deg=3.0)
+    generate_synthetic(tmp_path / "d", spec)
+    for seq in ("train", "val"):
+        meta = json.loads((tmp_path / "d" / seq / "meta.json").read_text())
+        assert (meta["pan_deg"], meta["nod_deg"]) == (8.0, 3.0), seq
