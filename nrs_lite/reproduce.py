@@ -124,8 +124,17 @@ def data_folder(spec: dict, data_dir=DATA_DIR) -> Path:
     return Path(data_dir) / name
 
 
+def _drop_unset(obj):
+    """``obj`` without the dict entries whose value is None (unset options), recursively."""
+    if isinstance(obj, dict):
+        return {k: _drop_unset(v) for k, v in obj.items() if v is not None}
+    return obj
+
+
 def _hash_config(cfg: dict) -> str:
-    cfg = copy.deepcopy(cfg)
+    """Hash of what a row's result depends on. Cosmetic keys (``_NOT_HASHED``...) and unset (null)
+    options are left out, so a new option that defaults to null does not invalidate finished rows."""
+    cfg = _drop_unset(copy.deepcopy(cfg))
     for key in _NOT_HASHED:
         cfg.pop(key, None)
     for key in _NOT_HASHED_TRAIN:

@@ -138,3 +138,18 @@ def test_real_data_rows_use_their_own_configs(tmp_path, monkeypatch):
     assert summary["label"] != reproduce.LABEL and summary["rows"][0]["steps"] == 1
     assert (tmp_path / "results" / "mini_real.md").is_file()
     assert (tmp_path / "results" / "mini" / "nrs_dummy-real" / "metrics.json").is_file()
+
+
+def test_config_hash_ignores_cosmetic_and_unset_keys_only():
+    cfg = train.load_config(None, {}, fast=False)
+    key = reproduce._hash_config(cfg)
+    unset = json.loads(json.dumps(cfg))
+    unset["schedules"]["a_new_option"] = None  # a new option that defaults to null
+    unset["train"]["progress"] = not cfg["train"]["progress"]
+    assert reproduce._hash_config(unset) == key
+    changed = json.loads(json.dumps(cfg))
+    changed["train"]["lr"] = 2 * cfg["train"]["lr"]
+    assert reproduce._hash_config(changed) != key
+    changed = json.loads(json.dumps(cfg))
+    changed["data"]["val_sequence"] = "val2"  # null -> set is a change
+    assert reproduce._hash_config(changed) != key
