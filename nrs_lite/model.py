@@ -210,6 +210,11 @@ class NRSModel(nn.Module):
         q = F.normalize(q0 + self.lambda_r.to(dtype) * out["ray_residual"].to(dtype), dim=1)
         return cameras.RaySurface(q)
 
+    @property
+    def learns_rays(self) -> bool:
+        """True when the ray surface has learned parameters (nrs_known / nrs_dummy)."""
+        return self.ray_grid is not None or self.depth_net.ray_decoder is not None
+
     def predict(self, image: torch.Tensor, flipped: torch.Tensor | None = None) -> dict:
         """Depth and rays for target images (B,3,H,W) in [0,1].
 
@@ -276,6 +281,13 @@ class NRSModel(nn.Module):
                 ``target`` / ``contexts``.
             target_mask: (B,1,H,W) bool pixels that see the world (e.g. a mirror mask).
             flipped: (B,) bool, which items were flipped horizontally.
+        With ``sched["ray_temperature"]`` set (``schedules.ray_temperature_pitches``) and a learned
+        ray surface, the loss has two projections: depth and pose see the rays detached at
+        ``sched["temperature"]``, the ray surface sees depth and pose detached at the (wider) ray
+        temperature; each block thus gets its own partial derivative of eq. 4 with its own kernel
+        (with the paper's decoder, the shared encoder learns from both). ``photometric`` reports the
+        first projection's loss.
+
         Returns a dict: ``loss`` (scalar), ``photometric``, ``smoothness`` (detached floats),
         and for plotting ``pred`` (the target's :meth:`predict` dict), ``synth`` (list of
         synthesized targets at scale 0), ``mask`` (pixels used at scale 0).
@@ -293,28 +305,44 @@ class NRSModel(nn.Module):
         if target_mask is not None:
             mask = mask & target_mask.bool()
         Ts = [self.pose(net_input, net_contexts[:, c]) for c in range(C)]
-        photo, smooth = 0.0, 0.0
+        # decoupled ray gradient (schedules.ray_temperature_pitches): depth and pose learn through a
+        # projection onto the detached rays at the schedule's temperature; the rays learn through a
+        # second projection of the detached points at the wider ray temperature
+        split = (sched.get("ray_temperature") is not None and self.learns_rays
+                 and float(sched.get("lambda_r", 1.0)) > 0)
+        rays_net = pred["rays"].detach() if split else pred["rays"]
+        cam_net = cameras.RaySurface(rays_net, cam.valid_mask()) if split else cam
+        photo, smooth, ray_photo = 0.0, 0.0, 0.0
         first = None
-        for s, depth in enumerate(pred["depth_scales"]):
-            points = depth * pred["rays"]  # eq. 7 (S = 0); for a pinhole the same points as eq. 2
+
+        def synthesize(camera, points, Tc, depth, temperature):
             synths, masks = [], []
             for c in range(C):
                 center = None
                 if pred["template"] is not None and sched["window"] is not None:
-                    center = self.window_center(pred["template"], depth, Ts[c])
-                uv, valid = self.project(cam, poses.transform_points(Ts[c], points), sched, center=center)
+                    center = self.window_center(pred["template"], depth, Tc[c])
+                uv, valid = self.project(camera, poses.transform_points(Tc[c], points),
+                                         dict(sched, temperature=temperature), center=center)
                 synth, m = warp.warp(contexts[:, c], uv, valid)
                 synths.append(synth)
                 masks.append(m)
-            rep = losses.reprojection_loss(target, synths, masks, contexts=list(contexts.unbind(1)),
-                                           target_mask=mask, alpha=alpha, automask=automask)
+            return losses.reprojection_loss(target, synths, masks, contexts=list(contexts.unbind(1)),
+                                            target_mask=mask, alpha=alpha, automask=automask), synths
+
+        for s, depth in enumerate(pred["depth_scales"]):
+            points = depth * rays_net  # eq. 7 (S = 0); for a pinhole the same points as eq. 2
+            rep, synths = synthesize(cam_net, points, Ts, depth, sched.get("temperature"))
             sm = losses.smoothness_loss(pred["inv_depth"][s], target, mask) / (2 ** s)
             photo = photo + rep["loss"]
             smooth = smooth + sm
+            if split:
+                d = depth.detach()
+                ray_rep, _ = synthesize(cam, d * pred["rays"], [T.detach() for T in Ts], d, sched["ray_temperature"])
+                ray_photo = ray_photo + ray_rep["loss"]
             if first is None:
                 first = (synths, rep["mask"])
         n = len(pred["depth_scales"])
         photo, smooth = photo / n, smooth / n
-        loss = losses.total_loss(photo, smooth, smooth_weight)
+        loss = losses.total_loss(photo, smooth, smooth_weight) + ray_photo / n
         return {"loss": loss, "photometric": float(photo.detach()), "smoothness": float(smooth.detach()),
                 "pred": pred, "synth": first[0], "mask": first[1], "T_ctx_from_tgt": Ts}

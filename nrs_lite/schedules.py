@@ -128,11 +128,21 @@ class TrainingSchedules:
     """
 
     def __init__(self, total_steps: int, lambda_r: dict | None = None, temperature: dict | None = None,
-                 window: dict | None = None, coarse_until: float = 0.0, pitch: float | None = None):
+                 window: dict | None = None, coarse_until: float = 0.0, pitch: float | None = None,
+                 ray_temperature_pitches: float | None = None):
         self.total_steps = int(total_steps)
         self.config = {"lambda_r": dict(lambda_r or {}), "temperature": dict(temperature or {}),
                        "window": dict(window or {}), "coarse_until": float(coarse_until),
                        "pitch": None if pitch is None else float(pitch)}
+        if ray_temperature_pitches is not None:
+            from nrs_lite.projection import temperature_for_width
+
+            if not float(ray_temperature_pitches) > 0 or pitch is None or not pitch > 0:
+                raise ValueError(f"ray_temperature_pitches: expected a width > 0 (and the ray field's pitch), "
+                                 f"got {ray_temperature_pitches} (pitch {pitch})")
+            self.config["ray_temperature_pitches"] = float(ray_temperature_pitches)
+        self._ray_temperature = (None if ray_temperature_pitches is None
+                                 else float(temperature_for_width(float(ray_temperature_pitches) * pitch)))
         self.lambda_r = LinearRamp(self.total_steps, **self.config["lambda_r"])
         self.window = WindowSchedule(self.total_steps, **self.config["window"])
         self.coarse = CoarseSchedule(self.total_steps, self.config["coarse_until"])
@@ -150,7 +160,7 @@ class TrainingSchedules:
         if coarse and self._in_pitches:
             temperature *= COARSE_PITCH_RATIO ** 2
         return {"lambda_r": self.lambda_r(s), "temperature": temperature,
-                "window": self.window(s), "coarse": coarse}
+                "window": self.window(s), "coarse": coarse, "ray_temperature": self._ray_temperature}
 
     def advance(self) -> None:
         """Move to the next optimisation step."""

@@ -345,7 +345,8 @@ class Trainer:
             pitch = float(projection.angular_pitch(q.cpu()).nanmedian())
         s = self.cfg["schedules"]
         self.schedules = TrainingSchedules(int(tr["steps"]), s["lambda_r"], s["temperature"], s["window"],
-                                           s["coarse_until"], pitch=pitch if pitch else 1e-2)
+                                           s["coarse_until"], pitch=pitch if pitch else 1e-2,
+                                           ray_temperature_pitches=s.get("ray_temperature_pitches"))
         self._softmax = pitch is not None  # the softmax projection (and its temperature) is used
         self.sampler = torch.utils.data.DistributedSampler(
             self.dataset, num_replicas=self.world_size, rank=self.rank, shuffle=True, seed=int(self.cfg["seed"]))

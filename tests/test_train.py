@@ -376,3 +376,55 @@ def test_held_out_drive_looks_around_like_the_training_drive(tmp_path):
     for seq in ("train", "val"):
         meta = json.loads((tmp_path / "d" / seq / "meta.json").read_text())
         assert (meta["pan_deg"], meta["nod_deg"]) == (8.0, 3.0), seq
+
+
+@pytest.mark.parametrize("residual", ["grid", "decoder"])
+def test_decoupled_ray_gradient_routes_each_term_to_its_own_parameters(residual):
+    # schedules.ray_temperature_pitches: depth and pose get the gradient of the ordinary (joint) loss
+    # at the schedule's temperature, the ray surface the gradient of the joint loss at the ray
+    # temperature -- each block's partial derivative, evaluated with its own kernel
+    torch.manual_seed(0)
+    cfg = {"camera_mode": "nrs_dummy", "height": 32, "width": 64, "ray_residual": residual, "ray_grid_cell": 8}
+    model = NRSModel(cfg)
+    with torch.no_grad():
+        if model.ray_grid is not None:
+            model.ray_grid.normal_(0.0, 0.05)
+        else:  # move the decoder's residual off its start so the ray path carries a gradient
+            for p in model.depth_net.ray_decoder.parameters():
+                p.add_(0.01 * torch.randn_like(p))
+    ray_params = list(model.ray_grid is not None and [model.ray_grid] or model.depth_net.ray_decoder.parameters())
+    # with the decoder, the shared encoder also learns from the ray term: compare the blocks that do not
+    shared = {id(p) for p in model.depth_net.encoder.parameters()} if residual == "decoder" else set()
+    ray_ids = {id(p) for p in ray_params}
+    net_params = [p for p in model.parameters() if id(p) not in ray_ids | shared]
+    target, contexts = torch.rand(2, 3, 32, 64), torch.rand(2, 2, 3, 32, 64)
+    pitch = float(projection.angular_pitch(model.template).nanmedian())
+    narrow, wide = pitch ** 2, (3 * pitch) ** 2
+    base = {"lambda_r": 1.0, "window": 5, "coarse": False}
+
+    def grads(sched, params):
+        model.zero_grad()
+        model(target, contexts, sched)["loss"].backward()
+        return [p.grad.clone() if p.grad is not None else torch.zeros_like(p) for p in params]
+
+    split_net = grads(dict(base, temperature=narrow, ray_temperature=wide), net_params)
+    split_ray = grads(dict(base, temperature=narrow, ray_temperature=wide), ray_params)
+    joint_net = grads(dict(base, temperature=narrow, ray_temperature=None), net_params)
+    wide_ray = grads(dict(base, temperature=wide, ray_temperature=None), ray_params)
+    narrow_ray = grads(dict(base, temperature=narrow, ray_temperature=None), ray_params)
+    for a, b in zip(split_net, joint_net):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-7)
+    for a, b in zip(split_ray, wide_ray):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-7)
+    assert sum(float(g.abs().sum()) for g in split_ray) > 0
+    assert max(float((a - b).abs().max()) for a, b in zip(wide_ray, narrow_ray)) > 1e-6  # the kernels differ
+
+
+def test_ray_temperature_schedule():
+    from nrs_lite.schedules import TrainingSchedules
+
+    s = TrainingSchedules(10, pitch=0.02, ray_temperature_pitches=3.0)
+    assert s.at()["ray_temperature"] == pytest.approx((3 * 0.02) ** 2)
+    assert TrainingSchedules(10, pitch=0.02).at()["ray_temperature"] is None
+    with pytest.raises(ValueError, match="ray_temperature_pitches"):
+        TrainingSchedules(10, pitch=0.02, ray_temperature_pitches=0.0)
