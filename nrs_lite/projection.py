@@ -326,42 +326,51 @@ def _round_center(center):
 
 
 class _GatherWindow(_Window):
-    """Window centred on ``center`` (rounded): one gather of the chunk's candidate rays."""
+    """Window centred on ``center`` (rounded): one gather of the chunk's candidate rays.
+
+    Each candidate is gathered once per chunk as [Q, 1, bias] (bias 0 for valid rays, -inf for
+    masked ones) with ``index_select`` on a flat index; the backward reuses the chunk's gather
+    for the logits, grad_r and grad_q.
+    """
 
     def __init__(self, q, mask, k, center, chunk):
         B, _, H, W = q.shape
         super().__init__(B, H, W, k, q.dtype, q.device, chunk)
-        self.q_planar = torch.cat([q, torch.ones_like(q[:, :1])], 1).permute(1, 0, 2, 3).reshape(4, B * H * W)
-        self.m_flat = mask.reshape(B * H * W)
+        bias = torch.zeros_like(q[:, :1]).masked_fill(~mask.reshape(B, 1, H, W), -math.inf)
+        self.q_planar = torch.cat([q, torch.ones_like(q[:, :1]), bias], 1).permute(1, 0, 2, 3).reshape(5, B * H * W)
         cx, cy = _round_center(center)
         self.cx, self.cy = cx[:, None, None], cy[:, None, None]  # (B,1,1,H,W)
         self.base = (torch.arange(B, device=q.device) * (H * W)).view(B, 1, 1, 1, 1)
         self.ar = torch.arange(-self.rad, self.rad + 1, device=q.device)
+        self._last = None
 
-    def _index(self, c):
+    def _gather(self, c):
+        """(flat index, inside, candidates (5,B,rows,k,H,W)) of chunk ``c``, cached for the next call."""
+        if self._last is not None and self._last[0] == c:
+            return self._last[1:]
         x = self.cx + self.ar.view(1, 1, -1, 1, 1)
         y = self.cy + self.ar[c[0]:c[1]].view(1, -1, 1, 1, 1)
         inside = (x >= 0) & (x < self.W) & (y >= 0) & (y < self.H)
-        idx = self.base + y.clamp(0, self.H - 1) * self.W + x.clamp(0, self.W - 1)
-        return idx, inside  # (B,rows,k,H,W)
+        idx = (self.base + y.clamp(0, self.H - 1) * self.W + x.clamp(0, self.W - 1)).reshape(-1)
+        cand = self.q_planar.index_select(1, idx).view(5, *inside.shape)
+        self._last = (c, idx, inside, cand)
+        return idx, inside, cand
 
     def cos(self, r, c):
-        idx, inside = self._index(c)
-        qg = self.q_planar[:3, idx]  # (3,B,rows,k,H,W)
-        return _half_chord(r, qg, None).masked_fill_(~(inside & self.m_flat[idx]), -math.inf)
+        _, inside, cand = self._gather(c)
+        return _half_chord(r, cand, cand[4]).masked_fill_(~inside, -math.inf)
 
     def grad_r(self, g, c):
-        idx, _ = self._index(c)
-        qg = self.q_planar[:, idx]
-        return torch.stack([(g * qg[ch]).sum((1, 2)) for ch in range(4)], 1)
+        _, _, cand = self._gather(c)
+        return torch.stack([(g * cand[ch]).sum((1, 2)) for ch in range(4)], 1)
 
     def new_grad_q(self):
-        return torch.zeros_like(self.q_planar)
+        return torch.zeros_like(self.q_planar[:4])
 
     def add_grad_q(self, acc, g, r4, c):
-        idx, _ = self._index(c)
+        idx, _, _ = self._gather(c)
         contrib = r4.permute(1, 0, 2, 3)[:, :, None, None] * g[None]  # (4,B,rows,k,H,W)
-        acc.index_add_(1, idx.reshape(-1), contrib.reshape(4, -1))
+        acc.index_add_(1, idx, contrib.reshape(4, -1))
 
     def finish_grad_q(self, acc):
         return acc.view(4, self.B, self.H, self.W).permute(1, 0, 2, 3)
