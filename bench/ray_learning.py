@@ -1,0 +1,110 @@
+"""Can the ray surface be learned when depth and pose are TRUE? Angular error vs step per kernel width.
+
+Only a residual grid on the dummy pinhole template is optimised (Adam); depth, poses and images
+are the synthetic fisheye drive's ground truth, and the loss is the model's own path (window
+centred on the template's flow, softmax projection eq. 10, warp, photometric loss with auto-mask).
+This isolates the ray-surface part of NRS from depth and pose learning: it shows how fast the
+rays can converge at all, and how the width of the softmax kernel changes that.
+
+    python bench/ray_learning.py [--widths 1 2 3] [--steps 400] [--lr 0.05] [--threads 1]
+
+Prints, per width (in ray pitches), the mean / median angular error to the true rays every 50
+steps, over the pixels that see a surface in some frame (sky pixels get no gradient here: their
+true depth is unknown).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+
+from nrs_lite import losses, metrics, poses, projection, warp
+from nrs_lite.model import NRSModel
+from nrs_lite.train import generate_synthetic
+
+SPEC = {"camera": "fisheye", "size": [64, 96], "train_frames": 60, "val_frames": 0, "seed": 0,
+        "pan_deg": 8.0, "nod_deg": 3.0}
+
+
+def load(root: Path):
+    meta = json.loads((root / "meta.json").read_text())
+    n = int(meta["frames"])
+    images = torch.stack([torch.from_numpy(np.array(Image.open(root / f"rgb/{i:06d}.png"))).permute(2, 0, 1)
+                          for i in range(n)]).float() / 255
+    depth = torch.stack([torch.from_numpy(np.load(root / f"depth/{i:06d}.npy")) for i in range(n)])[:, None].float()
+    c2w = torch.eye(4, dtype=torch.float64).repeat(n, 1, 1)
+    c2w[:, :3] = torch.from_numpy(np.loadtxt(root / "poses.txt").reshape(-1, 3, 4))
+    rays = torch.from_numpy(np.load(root / "rays.npy")).float()[None]
+    valid = torch.from_numpy(np.load(root / "valid.npy") > 0)[None, None]
+    return meta, images, depth, c2w, rays, valid
+
+
+def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4, seed: int = 0) -> list:
+    meta, images, depth, c2w, true, valid = data
+    H, W = images.shape[-2:]
+    torch.manual_seed(seed)
+    model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "camera": meta["camera"],
+                      "ray_residual": "grid", "ray_grid_cell": cell})
+    q0 = model.template.reshape(1, 3, H, W)
+    grid = model.ray_grid
+    opt = torch.optim.Adam([grid], lr=lr)
+    pitch = float(projection.angular_pitch(model.template).nanmedian())
+    temperature = projection.temperature_for_width(width * pitch)
+    seen = (depth > 0).any(0, keepdim=True) & valid
+    template = model._template_pinhole(torch.zeros(batch, dtype=torch.bool), batch, "cpu", torch.float32)
+    rows = []
+    for step in range(steps + 1):
+        q = F.normalize(q0 + F.interpolate(grid, size=(H, W), mode="bilinear", align_corners=True), dim=1)
+        if step % 50 == 0:
+            e = metrics.ray_angular_error(q.detach(), true, mask=seen)
+            rows.append((step, e["mean_deg"], e["median_deg"]))
+        if step == steps:
+            break
+        t = torch.randint(1, images.shape[0] - 1, (batch,))
+        d = depth[t]
+        qb = q.expand(batch, 3, H, W)
+        synths, masks = [], []
+        for c in (-1, 1):
+            T = (torch.linalg.inv(c2w[t + c]) @ c2w[t]).float()
+            center = model.window_center(template, d, T)
+            uv, ok = projection.softmax_project(poses.transform_points(T, d * qb), qb, temperature, window=11,
+                                                center=center, return_valid=True)
+            s, m = warp.warp(images[t + c], uv, ok)
+            synths.append(s)
+            masks.append(m)
+        loss = losses.reprojection_loss(images[t], synths, masks, contexts=[images[t - 1], images[t + 1]],
+                                        target_mask=(d > 0) & valid, automask=True)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--widths", type=float, nargs="+", default=[1.0, 2.0, 3.0], help="kernel widths in ray pitches")
+    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--lr", type=float, default=0.05, help="Adam learning rate of the residual grid")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--data", default="data/synthetic/bench_fisheye_64x96_t60_pan8_nod3")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    root = Path(args.data)
+    generate_synthetic(root, SPEC)  # resumable: renders only what is missing
+    data = load(root / "train")
+    for width in args.widths:
+        t0 = time.perf_counter()
+        rows = run(width, args.steps, args.lr, data)
+        trace = " ".join(f"{s}:{m:.1f}/{md:.1f}" for s, m, md in rows)
+        print(f"width {width:g} pitches: step:mean/median deg {trace}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
