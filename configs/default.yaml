@@ -85,8 +85,8 @@ schedules:
   ray_temperature_pitches: null  # decoupled ray gradient (nrs_known / nrs_dummy, experimental): the rays learn
                          # through a second projection of the detached depth and pose with this (wider) kernel,
                          # depth and pose through the detached rays at `temperature`;
-                         # null = one joint projection (the paper). With TRUE depth and pose a 3-pitch kernel
-                         # learns the fisheye rays to a 1.8 deg median in 400 steps (1 pitch: 7 deg)
+                         # null = one joint projection (the paper). With TRUE depth and pose a 2-3 pitch kernel
+                         # learns the fisheye rays to a ~3 deg median in 400 steps, 1 pitch to 7 (bench/ray_learning.py)
   coarse_until: 0.0      # fraction of training that associates on the half-resolution ray surface (paper: all;
                          # at 64x96 the half-resolution search drops ~25% of the pixels and is ~0.5 px off)
 
