@@ -281,6 +281,7 @@ class NRSModel(nn.Module):
                 ``target`` / ``contexts``.
             target_mask: (B,1,H,W) bool pixels that see the world (e.g. a mirror mask).
             flipped: (B,) bool, which items were flipped horizontally.
+
         With ``sched["ray_temperature"]`` set (``schedules.ray_temperature_pitches``) and a learned
         ray surface, the loss has two projections: depth and pose see the rays detached at
         ``sched["temperature"]``, the ray surface sees depth and pose detached at the (wider) ray

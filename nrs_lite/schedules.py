@@ -120,6 +120,9 @@ class TrainingSchedules:
         window: dict(start, end, begin_fraction, end_fraction) for :class:`WindowSchedule`.
         coarse_until: fraction of training with coarse (half-resolution) association.
         pitch: angular pitch in radians of the template ray field (see ``projection.angular_pitch``).
+        ray_temperature_pitches: kernel width (full-resolution pitches) of the ray surface's own
+            projection (decoupled ray gradient, :meth:`nrs_lite.model.NRSModel.forward`); ``at()``
+            returns it as ``ray_temperature`` (None: one joint projection).
 
     Temperatures given in pitches are widths in pitches of the ray field actually searched: while
     ``coarse`` is on, that is the half-resolution surface (pitch ``COARSE_PITCH_RATIO`` x ``pitch``),

@@ -428,3 +428,6 @@ def test_ray_temperature_schedule():
     assert TrainingSchedules(10, pitch=0.02).at()["ray_temperature"] is None
     with pytest.raises(ValueError, match="ray_temperature_pitches"):
         TrainingSchedules(10, pitch=0.02, ray_temperature_pitches=0.0)
+    with pytest.raises(ConfigError) as info:
+        load_config(None, {"schedules.ray_temperature_pitches": "wide"}, fast=False)
+    assert "ray_temperature_pitches" in _one_line(info.value) and "'wide'" in str(info.value)
