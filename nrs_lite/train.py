@@ -133,9 +133,10 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     scale = tr.get("ray_lr_scale", 1.0)
     if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and scale > 0):
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
-    width = cfg["schedules"].get("ray_temperature_pitches")
-    if width is not None and (isinstance(width, bool) or not (isinstance(width, (int, float)) and width > 0)):
-        raise ConfigError(f"schedules.ray_temperature_pitches: expected null or a positive number, got {width!r}")
+    ray_kernel = cfg["schedules"].get("ray_temperature_pitches")
+    if ray_kernel is not None and (isinstance(ray_kernel, bool)
+                                   or not (isinstance(ray_kernel, (int, float)) and ray_kernel > 0)):
+        raise ConfigError(f"schedules.ray_temperature_pitches: expected null or a positive number, got {ray_kernel!r}")
     win = cfg["schedules"]["window"]
     coarse = float(cfg["schedules"].get("coarse_until", 0.0)) > 0
     for key in ("start", "end"):
