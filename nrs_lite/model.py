@@ -79,9 +79,10 @@ class NRSModel(nn.Module):
 
     ``camera_mode``, ``height``, ``width``, ``min_depth``, ``max_depth``, ``num_scales``,
     ``pretrained``, ``ray_residual`` (``decoder``: the paper's per-frame tanh residual; ``grid``: one
-    learned residual grid of ``ray_grid_cell`` pixels for the camera), and, filled in from the data by the trainer, ``camera`` (the meta.json camera
-    dict or None). ``true_rays``/``true_valid`` (3,H,W)/(1,H,W) are needed by ``oracle`` without
-    an analytic camera; they are stored as buffers so a checkpoint is self-contained.
+    learned residual grid of ``ray_grid_cell`` pixels for the camera), and, filled in from the data
+    by the trainer, ``camera`` (the meta.json camera dict or None). ``true_rays``/``true_valid``
+    (3,H,W)/(1,H,W) are needed by ``oracle`` without an analytic camera; they are stored as
+    buffers so a checkpoint is self-contained.
     """
 
     def __init__(self, config: dict, true_rays: torch.Tensor | None = None,
@@ -316,14 +317,11 @@ class NRSModel(nn.Module):
         photo, smooth, ray_photo = 0.0, 0.0, 0.0
         first = None
 
-        def synthesize(camera, points, Tc, depth, temperature):
+        def synthesize(camera, points, Tc, centers, temperature):
             synths, masks = [], []
             for c in range(C):
-                center = None
-                if pred["template"] is not None and sched["window"] is not None:
-                    center = self.window_center(pred["template"], depth, Tc[c])
                 uv, valid = self.project(camera, poses.transform_points(Tc[c], points),
-                                         dict(sched, temperature=temperature), center=center)
+                                         dict(sched, temperature=temperature), center=centers[c])
                 synth, m = warp.warp(contexts[:, c], uv, valid)
                 synths.append(synth)
                 masks.append(m)
@@ -332,13 +330,17 @@ class NRSModel(nn.Module):
 
         for s, depth in enumerate(pred["depth_scales"]):
             points = depth * rays_net  # eq. 7 (S = 0); for a pinhole the same points as eq. 2
-            rep, synths = synthesize(cam_net, points, Ts, depth, sched.get("temperature"))
+            centers = [None] * C  # window centres (no gradient), shared by both projections
+            if pred["template"] is not None and sched["window"] is not None:
+                centers = [self.window_center(pred["template"], depth, Ts[c]) for c in range(C)]
+            rep, synths = synthesize(cam_net, points, Ts, centers, sched.get("temperature"))
             sm = losses.smoothness_loss(pred["inv_depth"][s], target, mask) / (2 ** s)
             photo = photo + rep["loss"]
             smooth = smooth + sm
             if split:
                 d = depth.detach()
-                ray_rep, _ = synthesize(cam, d * pred["rays"], [T.detach() for T in Ts], d, sched["ray_temperature"])
+                ray_rep, _ = synthesize(cam, d * pred["rays"], [T.detach() for T in Ts], centers,
+                                        sched["ray_temperature"])
                 ray_photo = ray_photo + ray_rep["loss"]
             if first is None:
                 first = (synths, rep["mask"])
