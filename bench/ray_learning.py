@@ -20,12 +20,11 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image
 
 from nrs_lite import losses, metrics, poses, projection, warp
+from nrs_lite.data import SequenceDataset
 from nrs_lite.model import NRSModel
 from nrs_lite.train import generate_synthetic
 
@@ -34,20 +33,17 @@ SPEC = {"camera": "fisheye", "size": [64, 96], "train_frames": 60, "val_frames":
 
 
 def load(root: Path):
+    """The drive as tensors (targets, their two contexts, true range, T_ctx_from_tgt) via SequenceDataset."""
+    ds = SequenceDataset(root, context=(-1, 1))
+    items = [ds[i] for i in range(len(ds))]
+    stack = lambda key: torch.stack([it[key] for it in items])  # noqa: E731
     meta = json.loads((root / "meta.json").read_text())
-    n = int(meta["frames"])
-    images = torch.stack([torch.from_numpy(np.array(Image.open(root / f"rgb/{i:06d}.png"))).permute(2, 0, 1)
-                          for i in range(n)]).float() / 255
-    depth = torch.stack([torch.from_numpy(np.load(root / f"depth/{i:06d}.npy")) for i in range(n)])[:, None].float()
-    c2w = torch.eye(4, dtype=torch.float64).repeat(n, 1, 1)
-    c2w[:, :3] = torch.from_numpy(np.loadtxt(root / "poses.txt").reshape(-1, 3, 4))
-    rays = torch.from_numpy(np.load(root / "rays.npy")).float()[None]
-    valid = torch.from_numpy(np.load(root / "valid.npy") > 0)[None, None]
-    return meta, images, depth, c2w, rays, valid
+    return (meta, stack("image"), stack("context"), stack("depth"), stack("T_ctx_from_tgt"),
+            items[0]["rays"][None], items[0]["valid"][None])
 
 
 def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4, seed: int = 0) -> list:
-    meta, images, depth, c2w, true, valid = data
+    meta, images, contexts, depth, T_all, true, valid = data
     H, W = images.shape[-2:]
     torch.manual_seed(seed)
     model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "camera": meta["camera"],
@@ -67,19 +63,19 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
             rows.append((step, e["mean_deg"], e["median_deg"]))
         if step == steps:
             break
-        t = torch.randint(1, images.shape[0] - 1, (batch,))
+        t = torch.randint(0, images.shape[0], (batch,))
         d = depth[t]
         qb = q.expand(batch, 3, H, W)
         synths, masks = [], []
-        for c in (-1, 1):
-            T = (torch.linalg.inv(c2w[t + c]) @ c2w[t]).float()
+        for c in range(contexts.shape[1]):
+            T = T_all[t, c]
             center = model.window_center(template, d, T)
             uv, ok = projection.softmax_project(poses.transform_points(T, d * qb), qb, temperature, window=11,
                                                 center=center, return_valid=True)
-            s, m = warp.warp(images[t + c], uv, ok)
+            s, m = warp.warp(contexts[t, c], uv, ok)
             synths.append(s)
             masks.append(m)
-        loss = losses.reprojection_loss(images[t], synths, masks, contexts=[images[t - 1], images[t + 1]],
+        loss = losses.reprojection_loss(images[t], synths, masks, contexts=list(contexts[t].unbind(1)),
                                         target_mask=(d > 0) & valid, automask=True)["loss"]
         opt.zero_grad()
         loss.backward()
