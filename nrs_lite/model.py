@@ -169,7 +169,7 @@ class NRSModel(nn.Module):
             P = poses.transform_points(T_ctx_from_tgt.detach(), depth.detach() * template.rays().to(depth.dtype))
             u, v, ok = template._project(P[:, 0], P[:, 1], P[:, 2])  # eq. 3, also outside the image
             # grazing points (< ~0.6 deg in front of the image plane) project far away: not a centre
-            ok = ok & (P[:, 2] > 1e-2 * P.norm(dim=1)) & torch.isfinite(u) & torch.isfinite(v)
+            ok = ok & (P[:, 2] ** 2 > 1e-4 * (P * P).sum(1)) & torch.isfinite(u) & torch.isfinite(v)
             grid = cameras.pixel_grid(self.height, self.width, P.dtype, P.device)  # (1,H,W,2) pixel (u, v)
             return torch.where(ok[..., None], torch.stack([u, v], -1), grid.expand(*u.shape, 2))
 
@@ -202,13 +202,13 @@ class NRSModel(nn.Module):
         q0 = self.template.to(dtype).expand(B, 3, H, W)
         if self.ray_grid is not None:  # the camera's own residual: the flipped image sees the flipped surface
             r = F.interpolate(self.ray_grid.to(dtype), size=(H, W), mode="bilinear", align_corners=True)
-            q = F.normalize(q0[:1] + self.lambda_r.to(dtype) * r, dim=1).expand(B, 3, H, W)
+            q = cameras.unit(q0[:1] + self.lambda_r.to(dtype) * r).expand(B, 3, H, W)
             return cameras.RaySurface(torch.where(flipped.view(B, 1, 1, 1), flip_rays(q), q))
         if self.mode != "nrs_dummy":
             q0 = torch.where(flipped.view(B, 1, 1, 1), flip_rays(q0), q0)
         if out["ray_residual"] is None:
             return cameras.RaySurface(q0)
-        q = F.normalize(q0 + self.lambda_r.to(dtype) * out["ray_residual"].to(dtype), dim=1)
+        q = cameras.unit(q0 + self.lambda_r.to(dtype) * out["ray_residual"].to(dtype))
         return cameras.RaySurface(q)
 
     @property

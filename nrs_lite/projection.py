@@ -43,6 +43,8 @@ from contextlib import nullcontext
 import torch
 import torch.nn.functional as F
 
+from nrs_lite.cameras import unit
+
 __all__ = [
     "softmax_project",
     "argmax_project",
@@ -98,21 +100,17 @@ def angular_pitch(rays, ray_mask=None):
     B, _, H, W = rays.shape
     if H < 2 and W < 2:
         raise ValueError(f"angular_pitch needs at least 2 pixels, got rays of shape {tuple(rays.shape)}")
-    q = F.normalize(rays.detach(), dim=1)
+    q = unit(rays.detach())
     mask = _check_mask(ray_mask, rays)
-    pitches = []
-    for b in range(B):
-        angles = []
-        for a, c, ma, mc in (
-            (q[b, :, :, 1:], q[b, :, :, :-1], mask[b, :, :, 1:], mask[b, :, :, :-1]),
-            (q[b, :, 1:, :], q[b, :, :-1, :], mask[b, :, 1:, :], mask[b, :, :-1, :]),
-        ):
-            if a.numel() == 0:
-                continue
-            ang = torch.atan2(torch.linalg.cross(a, c, dim=0).norm(dim=0), (a * c).sum(0))
-            angles.append(ang[(ma & mc)[0]])
-        ang = torch.cat(angles)
-        pitches.append(ang.median() if ang.numel() else ang.new_tensor(float("nan")))
+    angles, pairs = [], []
+    for a, c, ma, mc in ((q[..., 1:], q[..., :-1], mask[..., 1:], mask[..., :-1]),      # horizontal
+                         (q[..., 1:, :], q[..., :-1, :], mask[..., 1:, :], mask[..., :-1, :])):  # vertical
+        if a.numel():
+            cross = torch.linalg.cross(a, c, dim=1)
+            angles.append(torch.atan2((cross * cross).sum(1).sqrt(), (a * c).sum(1)).flatten(1))
+            pairs.append((ma & mc)[:, 0].flatten(1))
+    angles, pairs = torch.cat(angles, 1), torch.cat(pairs, 1)
+    pitches = [ang[ok].median() if ok.any() else ang.new_tensor(float("nan")) for ang, ok in zip(angles, pairs)]
     return torch.stack(pitches)
 
 
@@ -220,11 +218,11 @@ def _prepare(points, rays, temperature, window, center, ray_mask, need_temperatu
             raise ValueError(f"temperature must be finite and > 0, got {tau.tolist()}")
         tau = tau.reshape(-1).expand(B).contiguous()
     pts = points.to(dtype)
-    norm = pts.norm(dim=1, keepdim=True)
+    norm = (pts * pts).sum(1, keepdim=True).sqrt()  # faster than Tensor.norm on a (B,3,H,W) map
     ok = torch.isfinite(pts).all(1) & (norm[:, 0] > 0)
     r = pts / norm.clamp_min(torch.finfo(dtype).tiny)
     r = torch.where(ok[:, None], r, torch.zeros_like(r))
-    q = F.normalize(rays.to(dtype), dim=1).expand(B, 3, H, W)
+    q = unit(rays.to(dtype)).expand(B, 3, H, W)
     return r, ok, q, mask, tau, window, center, dtype
 
 
@@ -626,10 +624,10 @@ def _coarse(r, ok, q, mask, tau, window, center, chunk):
     def down(x):
         return F.interpolate(x, size=(h, w), mode="bilinear", align_corners=True)
 
-    rc = F.normalize(down(r), dim=1)
+    rc = unit(down(r))
     okc = down(ok[:, None].to(r.dtype))[:, 0] >= 1 - 1e-6
     rc = torch.where(okc[:, None], rc, torch.zeros_like(rc))
-    qc = F.normalize(down(q), dim=1)
+    qc = unit(down(q))
     mc = down(mask.to(r.dtype)) >= 1 - 1e-6
     cc = None
     if center is not None:

@@ -324,6 +324,10 @@ class Trainer:
         tr = self.cfg["train"]
         if tr.get("deterministic", True):
             torch.use_deterministic_algorithms(True, warn_only=True)
+            # deterministic mode also fills every new tensor with NaN (a debugging aid against reads of
+            # uninitialised memory): ~15 % of an NRS step on CPU (its association buffers are large)
+            # and no change to the results, since nothing here reads memory it has not written
+            torch.utils.deterministic.fill_uninitialized_memory = False
             if self.device.type == "cuda":
                 os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
         self._seed(int(self.cfg["seed"]))
