@@ -37,12 +37,11 @@ import tempfile
 from pathlib import Path
 
 import matplotlib.pyplot as plt
-import numpy as np
 import torch
 from IPython.display import display
 
 import nrs_lite
-from nrs_lite import evaluate, metrics
+from nrs_lite import evaluate
 from nrs_lite.train import Trainer, load_config
 
 FAST = os.environ.get("NRS_FAST") == "1"
@@ -81,16 +80,15 @@ print(model.mode, "| image", model.height, "x", model.width,
       "| parameters:", sum(p.numel() for p in model.parameters()) // 1000, "k")
 print("schedules at step 0:", trainer.schedules.at(0))
 print("schedules at the end:", trainer.schedules.at(cfg["train"]["steps"]))
-# the true rays of the data, only to *watch* the learned ones (training never sees them)
-true_rays = torch.from_numpy(np.load(Path(cfg["data"]["root"]) / "train" / "rays.npy"))[None]
-valid = torch.from_numpy(np.load(Path(cfg["data"]["root"]) / "train" / "valid.npy") > 0)
 
 # %% [markdown]
 # ## Live plots
 #
 # The callback runs after every step; every few steps it redraws: the losses, the target image,
 # the predicted inverse depth, the ray surface (x, y, z of each unit ray as red, green, blue) and
-# its angle to the true fisheye rays.
+# its angle to the true fisheye rays. That angle is the trainer's `rays_median_deg` (also a column
+# of `losses.csv`): the median over the batch, flips undone, against the data's `rays.npy`, which
+# the synthetic world knows and training never sees.
 
 # %%
 EVERY = 3 if FAST else 25
@@ -104,8 +102,7 @@ def live(trainer, row, out):
         return
     pred = out["pred"]
     rays = pred["rays"][:1].detach()
-    err = metrics.ray_angular_error(rays, true_rays, mask=valid)["mean_deg"]
-    ray_errors.append((row["step"], err))
+    ray_errors.append((row["step"], row["rays_median_deg"]))
     for a in axes:
         a.clear()
     steps = [r["step"] for r in trainer.history]
@@ -120,7 +117,7 @@ def live(trainer, row, out):
     axes[3].set_title("ray surface (xyz as rgb)")
     s, e = zip(*ray_errors)
     axes[4].plot(s, e, "o-")
-    axes[4].set_title("mean angle to true rays (deg)")
+    axes[4].set_title("median angle to true rays (deg)")
     for a in axes[1:4]:
         a.axis("off")
     fig.tight_layout()

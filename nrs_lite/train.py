@@ -41,7 +41,8 @@ __all__ = ["ConfigError", "load_config", "Trainer", "load_checkpoint", "flip_bat
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
 CHECKPOINT = "checkpoint.pt"
-LOG_FIELDS = ("step", "epoch", "loss", "photometric", "smoothness", "lambda_r", "temperature", "window", "lr")
+LOG_FIELDS = ("step", "epoch", "loss", "photometric", "smoothness", "lambda_r", "temperature", "window", "lr",
+              "rays_median_deg")  # rays_median_deg: the model's rays vs the data's true rays (nan if unknown)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -340,6 +341,8 @@ class Trainer:
         mcfg.update(height=H, width=W, camera=meta.get("camera"))
         self.cfg["model"] = mcfg
         self.model = NRSModel(mcfg, true_rays=rays, true_valid=valid).to(self.device)
+        self.true_rays = None if rays is None else (rays.reshape(1, 3, H, W).float().to(self.device),
+                                                    None if valid is None else valid.reshape(1, 1, H, W).bool().to(self.device))
         self.ddp = self.model
         if self.distributed:
             ids = [self.device.index] if self.device.type == "cuda" else None
@@ -483,9 +486,23 @@ class Trainer:
                "photometric": out["photometric"], "smoothness": out["smoothness"],
                "lambda_r": sched["lambda_r"],
                "temperature": sched["temperature"] if self._softmax else float("nan"),
-               "window": sched["window"], "lr": self.optimizer.param_groups[0]["lr"]}
+               "window": sched["window"], "lr": self.optimizer.param_groups[0]["lr"],
+               "rays_median_deg": self._ray_error(out["pred"]["rays"], batch["flipped"])}
         out["batch"] = batch
         return row, out
+
+    def _ray_error(self, rays: torch.Tensor, flipped: torch.Tensor) -> float:
+        """Median angle (deg) between the batch's rays (flips undone) and the data's true rays
+        (synthetic data, or real data with a calibration): is the camera being learned? nan if unknown."""
+        if self.true_rays is None:
+            return float("nan")
+        from nrs_lite import metrics
+
+        q = rays.detach()
+        f = flipped.to(device=q.device, dtype=torch.bool).view(-1, 1, 1, 1)
+        q = torch.where(f, flip_rays(q), q)
+        true, valid = self.true_rays
+        return metrics.ray_angular_error(q, true, mask=None if valid is None else valid.expand(q.shape[0], 1, *q.shape[2:]))["median_deg"]
 
     # -- loop ----------------------------------------------------------------------------------
     def train(self) -> list[dict]:
@@ -557,8 +574,12 @@ class Trainer:
     def _log(self, row: dict, writer) -> None:
         path = self.out / "losses.csv"
         new = not path.is_file()
+        fields = LOG_FIELDS
+        if not new:  # a log begun by an older version keeps its own columns
+            with open(path, newline="") as f:
+                fields = next(csv.reader(f), None) or LOG_FIELDS
         with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=LOG_FIELDS, extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerow(row)
@@ -577,7 +598,7 @@ class Trainer:
         if len(keep) != len(rows):
             tmp = path.with_name(path.name + ".tmp")
             with open(tmp, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=LOG_FIELDS)
+                w = csv.DictWriter(f, fieldnames=list(rows[0]))
                 w.writeheader()
                 w.writerows(keep)
             os.replace(tmp, path)

@@ -431,3 +431,28 @@ def test_ray_temperature_schedule():
     with pytest.raises(ConfigError) as info:
         load_config(None, {"schedules.ray_temperature_pitches": "wide"}, fast=False)
     assert "ray_temperature_pitches" in _one_line(info.value) and "'wide'" in str(info.value)
+
+
+@pytest.mark.parametrize("mode", ["pinhole_dummy", "oracle"])
+def test_log_tracks_the_rays_against_the_true_camera(data, tmp_path, mode):
+    """losses.csv's rays_median_deg: the dummy pinhole's fixed rays vs the fisheye (computed here
+    from the data's rays.npy with numpy), and ~0 for the oracle (the true rays themselves)."""
+    import numpy as np
+
+    from nrs_lite import cameras
+
+    Trainer(tiny(data, tmp_path, **{"model.camera_mode": mode, "train.steps": 3})).train()
+    logged = [float(r["rays_median_deg"]) for r in read_log(tmp_path)]
+    assert len(logged) == 3
+    true = np.load(data / "train" / "rays.npy").astype(np.float64)
+    valid = np.load(data / "train" / "valid.npy").reshape(true.shape[1:]) > 0
+    H, W = true.shape[1:]
+    if mode == "oracle":
+        assert max(logged) < 1e-2
+        return
+    q = cameras.Pinhole(W / 2, H / 2, W / 2, H / 2, H, W).rays()[0].double().numpy()
+    q, t = q[:, valid], true[:, valid] / np.linalg.norm(true[:, valid], axis=0)
+    expected = np.median(np.degrees(np.arccos(np.clip((q * t).sum(0), -1, 1))))
+    assert expected > 10  # a fisheye is far from the dummy pinhole: the check can fail
+    for got in logged:  # flips do not matter: the dummy pinhole is left-right symmetric up to 0.5 px
+        assert abs(got - expected) < 0.5, (got, expected)
