@@ -6,7 +6,7 @@ ratio of the median step times is printed, then the peak memory of each mode (CU
 allocated; CPU: peak RSS of a separate short run per mode, since RSS is per process).
 
     python bench/train_step.py [--size 64x96] [--batch 4] [--window 11] [--coarse 1]
-                               [--steps 8] [--device cpu] [--threads 1]
+                               [--center template|surface] [--steps 8] [--device cpu] [--threads 1]
 
 The paper uses 41x41 windows at 192x640 on the half-resolution ray surface; at 64x96 the
 default here is an 11x11 window at half resolution (coarse=1), i.e. +-5 half-resolution pixels
@@ -44,6 +44,7 @@ def make_trainer(mode: str, data: Path, out: Path, args) -> Trainer:
         "train.steps": 10_000, "train.batch_size": args.batch, "train.progress": False,
         "schedules.window.start": args.window, "schedules.window.end": args.window,
         "schedules.coarse_until": float(args.coarse), "schedules.lambda_r.end_fraction": 1e-4,
+        "model.window_center": args.center,
     }, fast=False)
     return Trainer(cfg)
 
@@ -104,6 +105,8 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--window", type=int, default=11)
     p.add_argument("--coarse", type=int, default=1, help="1: associate on the half-resolution ray surface")
+    p.add_argument("--center", default="template", choices=["template", "surface"],
+                   help="window centres of the NRS association (model.window_center)")
     p.add_argument("--steps", type=int, default=8, help="timed steps per mode (after 2 warm-up steps)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
@@ -136,7 +139,8 @@ def main() -> None:
     med = {m: statistics.median(t) for m, t in times.items()}
     h, w = args.size
     print(f"train step, {h}x{w}, batch {args.batch}, 2 contexts, device {args.device}, {args.threads} thread(s)")
-    print(f"NRS: window {args.window} on the {'half' if args.coarse else 'full'}-resolution ray surface")
+    print(f"NRS: window {args.window} on the {'half' if args.coarse else 'full'}-resolution ray surface, "
+          f"centred on the {args.center}")
     for m in modes:
         print(f"  {m:14s} median {med[m] * 1e3:8.1f} ms  (min {min(times[m]) * 1e3:.1f}, max {max(times[m]) * 1e3:.1f}, n={len(times[m])})")
     print(f"  ratio nrs_dummy / pinhole_dummy = {med['nrs_dummy'] / med['pinhole_dummy']:.2f}x")

@@ -44,6 +44,10 @@ model:
                          # (experimental: on the fast fisheye table it moved the rays 37 -> 29-33 deg from the
                          # truth but pose then failed, abs rel 0.90-1.07 vs the decoder's 0.43)
   ray_grid_cell: 8       # grid cell in pixels (ray_residual: grid)
+  window_center: null    # where the k x k association windows sit (ray surfaces): null = template, where the
+                         # template camera sees each point (NRSModel.window_center; 14-17% of the fisheye drive's
+                         # true matches lie > 5 px from it); surface = where the ray surface itself sees it
+                         # (projection.surface_center: coarse full search + Gauss-Newton, sub-pixel at the true rays)
 
 train:
   steps: 2000            # optimisation steps (schedules are fractions of this)

@@ -48,6 +48,7 @@ from nrs_lite.cameras import unit
 __all__ = [
     "softmax_project",
     "argmax_project",
+    "surface_center",
     "angular_width",
     "temperature_for_width",
     "angular_pitch",
@@ -639,6 +640,79 @@ def _coarse(r, ok, q, mask, tau, window, center, chunk):
     uv = F.interpolate(uv_c.permute(0, 3, 1, 2), size=(H, W), mode="bilinear", align_corners=True).permute(0, 2, 3, 1)
     valid = F.interpolate(valid_c[:, None].to(r.dtype), size=(H, W), mode="bilinear", align_corners=True)[:, 0] >= 1 - 1e-6
     return uv, valid & ok
+
+
+def surface_center(points, rays, ray_mask=None, iters: int = 4, max_keys: int = 256):
+    """Where the ray surface itself sees each point: window centres (B,H,W,2) for
+    :func:`softmax_project`, coarse to fine and without gradient.
+
+    1. Coarse: the argmax of eq. 8/9 over a regular subset of at most ``max_keys`` of the surface's
+       own pixels (every f-th row and column), i.e. a full search at low resolution (sec. 4.3's
+       coarse association, without its fixed half resolution).
+    2. Fine: ``iters`` Gauss-Newton steps on ``|P/|P| - Q(u, v)|^2`` with Q bilinear between pixels
+       (its derivatives by central differences), each step at most f pixels; a step is kept where
+       it lowers the residual and lands on valid rays.
+
+    Unlike a centre from a fixed template's flow (``NRSModel.window_center``), this follows the
+    learned surface: at the true rays it is the true match (sub-pixel), wherever the template's
+    camera would have seen the point. A k x k window then only has to hold the softmax kernel.
+
+    Args:
+        points: (B,3,H,W) points in the context camera frame; rays: (B,3,H,W) or (1,3,H,W);
+        ray_mask: (B,1,H,W) bool, False rays are never centres.
+    Returns:
+        (B,H,W,2) float pixel coordinates (u, v) inside the image (the target pixel itself where a
+        point has no direction or the surface no valid ray).
+    """
+    r, ok, q, mask, _, _, _, dtype = _prepare(points, rays, None, None, None, ray_mask, need_temperature=False)
+    if int(iters) != iters or iters < 0 or int(max_keys) != max_keys or max_keys < 1:
+        raise ValueError(f"surface_center: expected iters >= 0 and max_keys >= 1 integers, got {iters!r}, {max_keys!r}")
+    B, _, H, W = r.shape
+    with torch.no_grad(), _no_autocast(points.device):
+        r, q = r.detach(), q.detach()
+        f = max(1, math.ceil(math.sqrt(H * W / max_keys)))
+        ys = torch.arange(0, H, f, device=r.device)
+        xs = torch.arange(0, W, f, device=r.device)
+        keys = q[:, :, ys][:, :, :, xs].reshape(B, 3, -1)
+        mask = mask.expand(B, 1, H, W)
+        key_ok = mask[:, :, ys][:, :, :, xs].reshape(B, 1, -1)
+        r_flat = r.reshape(B, 3, H * W).transpose(1, 2)
+        n = max(1, _CHUNK_ELEMENTS // (B * keys.shape[-1]))
+        bias = torch.zeros_like(keys[:, :1]).masked_fill(~key_ok, -math.inf)
+        idx = torch.cat([torch.baddbmm(bias, r_flat[:, i:i + n], keys).max(-1).indices  # ~2x faster than argmax
+                         for i in range(0, H * W, n)], 1)
+        start = torch.stack([xs[idx % len(xs)], ys[idx // len(xs)]], -1).to(dtype).view(B, H, W, 2)
+        has = key_ok.any(-1).view(B, 1, 1) & ok
+        p = torch.where(has[..., None], start, torch.stack(_pixel_grid(B, H, W, dtype, r.device), -1).view(B, H, W, 2))
+        # fine: Gauss-Newton on the bilinear surface
+        maps = torch.cat([q, torch.gradient(q, dim=3)[0], torch.gradient(q, dim=2)[0], mask.to(dtype)], 1)
+        scale = r.new_tensor([2.0 / max(W - 1, 1), 2.0 / max(H - 1, 1)])
+
+        def sample(p):
+            s = F.grid_sample(maps, p * scale - 1, mode="bilinear", padding_mode="border", align_corners=True)
+            return s[:, :3], s[:, 3:6], s[:, 6:9], s[:, 9] >= 1 - 1e-6
+
+        qs, ju, jv, valid = sample(p)
+        err = ((r - qs) ** 2).sum(1)
+        lim = p.new_tensor([W - 1, H - 1])
+        for _ in range(int(iters)):
+            e = r - qs
+            a11, a12, a22 = (ju * ju).sum(1), (ju * jv).sum(1), (jv * jv).sum(1)
+            b1, b2 = (ju * e).sum(1), (jv * e).sum(1)
+            det = a11 * a22 - a12 * a12
+            good = det > 1e-12 * (a11 * a22).clamp_min(1e-30)
+            det = torch.where(good, det, torch.ones_like(det))
+            step = torch.stack([(a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det], -1)
+            step = torch.where(good[..., None], step, torch.zeros_like(step))
+            step = step * (f / step.norm(dim=-1, keepdim=True).clamp_min(f))  # at most f pixels
+            cand = torch.minimum(torch.maximum(p + step, torch.zeros_like(p)), lim)
+            qs_c, ju_c, jv_c, valid_c = sample(cand)
+            err_c = ((r - qs_c) ** 2).sum(1)
+            take = has & valid_c & (err_c < err)
+            p = torch.where(take[..., None], cand, p)
+            qs, ju, jv = (torch.where(take[:, None], a, b) for a, b in ((qs_c, qs), (ju_c, ju), (jv_c, jv)))
+            err = torch.where(take, err_c, err)
+        return p
 
 
 def argmax_project(points, rays, window=None, center=None, ray_mask=None):

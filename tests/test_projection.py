@@ -507,3 +507,54 @@ def test_argmax_bad_input():
         projection.TemperatureSchedule(0.0, 1e-3, 10)
     with pytest.raises(ValueError, match="kind"):
         projection.TemperatureSchedule(1e-2, 1e-3, 10, kind="step")
+
+
+# ---------------------------------------------------------------------------------------------
+# window centres from the surface itself (coarse full search + Gauss-Newton)
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("model", sorted(ANALYTIC))
+def test_surface_center_finds_the_analytic_projection(model):
+    """At an analytic camera's own rays the centre is its closed-form projection (sub-pixel), also
+    for motions far larger than any window (the template-flow centre would be pixels off)."""
+    dt = torch.float64
+    cam = ANALYTIC[model](dt)
+    B = 2
+    rays = cam.rays().expand(B, 3, cam.height, cam.width)
+    pc = moved_points(cam, B, dt, motion=12.0)
+    uv_ref, valid_ref = cam.project(pc)
+    sel = interior(cam.height, cam.width, 2) & valid_ref
+    moved = (uv_ref - cameras.pixel_grid(cam.height, cam.width, dt)).norm(dim=-1)[sel]
+    assert moved.max() > 6  # outside an 11 x 11 window centred on the target pixel
+    c = projection.surface_center(pc, rays)
+    assert c.shape == uv_ref.shape and c.dtype == dt
+    err = (c - uv_ref).norm(dim=-1)[sel]
+    assert sel.sum() > 0.5 * sel[0].numel()
+    assert torch.quantile(err, 0.99) < 0.05 and err.max() < 1.0, (float(torch.quantile(err, 0.99)), float(err.max()))
+    # a 7 x 7 softmax window there reproduces the projection (as when centred on the true match)
+    tau = projection.temperature_for_width(0.7 * projection.angular_pitch(rays))
+    uv = softmax_project(pc, rays, tau, window=7, center=c)
+    u, v = uv_ref[..., 0], uv_ref[..., 1]
+    away = sel & (u > 3) & (u < cam.width - 4) & (v > 3) & (v < cam.height - 4)  # kernel not cut by the edge
+    assert torch.quantile((uv - uv_ref).norm(dim=-1)[away], 0.99) < 0.05
+
+
+def test_surface_center_stays_on_valid_rays_and_in_the_image():
+    cam, rays, tau = _pinhole_setup()
+    pts = 3.0 * rays.roll(3, dims=-1)  # points seen 3 columns to the left
+    mask = torch.ones(1, 1, 16, 20, dtype=torch.bool)
+    mask[..., 4:12, 6:14] = False
+    c = projection.surface_center(pts, rays, ray_mask=mask)
+    u, v = c[0, ..., 0], c[0, ..., 1]
+    assert (u >= 0).all() and (u <= 19).all() and (v >= 0).all() and (v <= 15).all()
+    assert mask[0, 0][v.round().long(), u.round().long()].all()
+    # where nothing is masked nearby it is the roll: column x - 3
+    ref = cameras.pixel_grid(16, 20, c.dtype)[0, ..., 0] - 3
+    assert (u - ref)[1:3, 4:18].abs().max() < 0.05
+
+
+def test_surface_center_bad_input():
+    rays = cameras.Pinhole(10.0, 10.0, 9.5, 7.5, 16, 20).rays()
+    with pytest.raises(ValueError, match="iters"):
+        projection.surface_center(3.0 * rays, rays, iters=-1)
+    with pytest.raises(ValueError, match="rays must have shape"):
+        projection.surface_center(3.0 * rays, rays[..., :10])

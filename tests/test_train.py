@@ -456,3 +456,13 @@ def test_log_tracks_the_rays_against_the_true_camera(data, tmp_path, mode):
     assert expected > 10  # a fisheye is far from the dummy pinhole: the check can fail
     for got in logged:  # flips do not matter: the dummy pinhole is left-right symmetric up to 0.5 px
         assert abs(got - expected) < 0.5, (got, expected)
+
+
+def test_surface_window_centres_train_and_a_bad_centre_is_one_line(data, tmp_path):
+    """model.window_center: surface trains (finite losses); a typo is one line."""
+    rows = Trainer(tiny(data, tmp_path, **{"model.window_center": "surface", "schedules.window.start": 3,
+                                           "schedules.window.end": 3, "train.steps": 3})).train()
+    assert all(torch.isfinite(torch.tensor(r["loss"])) for r in rows)
+    with pytest.raises(ConfigError) as info:
+        NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 64, "window_center": "pixel"})
+    assert "window_center" in _one_line(info.value) and "pixel" in str(info.value)
