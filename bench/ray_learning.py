@@ -2,11 +2,13 @@
 
 Only a residual grid on the dummy pinhole template is optimised (Adam); depth, poses and images
 are the synthetic fisheye drive's ground truth, and the loss is the model's own path (window
-centred on the template's flow, softmax projection eq. 10, warp, photometric loss with auto-mask).
+centred on the template's flow or, with ``--center surface``, where the learned surface sees the
+point; softmax projection eq. 10, warp, photometric loss with auto-mask).
 This isolates the ray-surface part of NRS from depth and pose learning: it shows how fast the
 rays can converge at all, and how the width of the softmax kernel changes that.
 
-    python bench/ray_learning.py [--widths 1 2 3] [--steps 400] [--lr 0.05] [--threads 1]
+    python bench/ray_learning.py [--widths 1 2 3] [--steps 400] [--lr 0.05] [--window 11]
+                                 [--center template|surface] [--threads 1]
 
 Prints, per width (in ray pitches), the mean / median angular error to the true rays every 50
 steps, over the pixels that see a surface in some frame (sky pixels get no gradient here: their
@@ -42,7 +44,8 @@ def load(root: Path):
             items[0]["rays"][None], items[0]["valid"][None])
 
 
-def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4, seed: int = 0) -> list:
+def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4, seed: int = 0,
+        window: int = 11, center: str = "template") -> list:
     meta, images, contexts, depth, T_all, true, valid = data
     H, W = images.shape[-2:]
     torch.manual_seed(seed)
@@ -69,9 +72,12 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
         synths, masks = [], []
         for c in range(contexts.shape[1]):
             T = T_all[t, c]
-            center = model.window_center(template, d, T)
-            uv, ok = projection.softmax_project(poses.transform_points(T, d * qb), qb, temperature, window=11,
-                                                center=center, return_valid=True)
+            P = poses.transform_points(T, d * qb)
+            if center == "surface":
+                c0 = projection.surface_center(P, qb.detach())
+            else:
+                c0 = model.window_center(template, d, T)
+            uv, ok = projection.softmax_project(P, qb, temperature, window=window, center=c0, return_valid=True)
             s, m = warp.warp(contexts[t, c], uv, ok)
             synths.append(s)
             masks.append(m)
@@ -88,6 +94,8 @@ def main() -> None:
     ap.add_argument("--widths", type=float, nargs="+", default=[1.0, 2.0, 3.0], help="kernel widths in ray pitches")
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--lr", type=float, default=0.05, help="Adam learning rate of the residual grid")
+    ap.add_argument("--window", type=int, default=11, help="association window (odd)")
+    ap.add_argument("--center", default="template", choices=["template", "surface"], help="window centres")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--data", default="data/synthetic/bench_fisheye_64x96_t60_pan8_nod3")
     args = ap.parse_args()
@@ -97,9 +105,9 @@ def main() -> None:
     data = load(root / "train")
     for width in args.widths:
         t0 = time.perf_counter()
-        rows = run(width, args.steps, args.lr, data)
+        rows = run(width, args.steps, args.lr, data, window=args.window, center=args.center)
         trace = " ".join(f"{s}:{m:.1f}/{md:.1f}" for s, m, md in rows)
-        print(f"width {width:g} pitches: step:mean/median deg {trace}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(f"width {width:g} pitches, window {args.window} on the {args.center}: step:mean/median deg {trace}  ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
 if __name__ == "__main__":

@@ -47,7 +47,8 @@ model:
   window_center: null    # where the k x k association windows sit (ray surfaces): null = template, where the
                          # template camera sees each point (NRSModel.window_center; 14-17% of the fisheye drive's
                          # true matches lie > 5 px from it); surface = where the ray surface itself sees it
-                         # (projection.surface_center: coarse full search + Gauss-Newton, sub-pixel at the true rays)
+                         # (projection.surface_center: coarse full search + Gauss-Newton, sub-pixel at the true rays;
+                         # experimental: no better in the joint runs measured so far, README "Learning the ray surface")
 
 train:
   steps: 2000            # optimisation steps (schedules are fractions of this)
