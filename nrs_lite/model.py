@@ -101,9 +101,9 @@ class NRSModel(nn.Module):
         residual = self.config.get("ray_residual", "decoder")
         if residual not in ("decoder", "grid"):
             raise ConfigError(f"model.ray_residual: expected 'decoder' or 'grid', got {residual!r}")
-        self.window_centre = self.config.get("window_center") or "template"
-        if self.window_centre not in ("template", "surface"):
-            raise ConfigError(f"model.window_center: expected 'template', 'surface' or null, got {self.window_centre!r}")
+        self.center_mode = self.config.get("window_center") or "template"
+        if self.center_mode not in ("template", "surface"):
+            raise ConfigError(f"model.window_center: expected 'template', 'surface' or null, got {self.center_mode!r}")
         learned = mode in ("nrs_known", "nrs_dummy")
         self.ray_grid = None
         if learned and residual == "grid":
@@ -334,7 +334,7 @@ class NRSModel(nn.Module):
         for s, depth in enumerate(pred["depth_scales"]):
             points = depth * rays_net  # eq. 7 (S = 0); for a pinhole the same points as eq. 2
             centers = [None] * C  # window centres (no gradient), shared by both projections
-            if sched["window"] is not None and self.window_centre == "surface" and isinstance(cam, cameras.RaySurface):
+            if sched["window"] is not None and self.center_mode == "surface" and isinstance(cam, cameras.RaySurface):
                 centers = [projection.surface_center(poses.transform_points(Ts[c].detach(), points.detach()),
                                                      rays_net.detach(), ray_mask=cam.valid_mask()) for c in range(C)]
             elif pred["template"] is not None and sched["window"] is not None:

@@ -668,6 +668,8 @@ def surface_center(points, rays, ray_mask=None, iters: int = 4, max_keys: int = 
     if int(iters) != iters or iters < 0 or int(max_keys) != max_keys or max_keys < 1:
         raise ValueError(f"surface_center: expected iters >= 0 and max_keys >= 1 integers, got {iters!r}, {max_keys!r}")
     B, _, H, W = r.shape
+    if H < 2 or W < 2:
+        raise ValueError(f"surface_center: expected an image of at least 2x2, got {H}x{W}")
     with torch.no_grad(), _no_autocast(points.device):
         r, q = r.detach(), q.detach()
         f = max(1, math.ceil(math.sqrt(H * W / max_keys)))
@@ -692,7 +694,7 @@ def surface_center(points, rays, ray_mask=None, iters: int = 4, max_keys: int = 
             s = F.grid_sample(maps, p * scale - 1, mode="bilinear", padding_mode="border", align_corners=True)
             return s[:, :3], s[:, 3:6], s[:, 6:9], s[:, 9] >= 1 - 1e-6
 
-        qs, ju, jv, valid = sample(p)
+        qs, ju, jv, _ = sample(p)
         err = ((r - qs) ** 2).sum(1)
         lim = p.new_tensor([W - 1, H - 1])
         for _ in range(int(iters)):

@@ -326,7 +326,7 @@ class Trainer:
         if tr.get("deterministic", True):
             torch.use_deterministic_algorithms(True, warn_only=True)
             # deterministic mode also fills every new tensor with NaN (a debugging aid against reads of
-            # uninitialised memory): ~15 % of an NRS step on CPU (its association buffers are large)
+            # uninitialised memory): ~7 % of an NRS step on CPU (its association buffers are large)
             # and no change to the results, since nothing here reads memory it has not written
             torch.utils.deterministic.fill_uninitialized_memory = False
             if self.device.type == "cuda":

@@ -558,3 +558,5 @@ def test_surface_center_bad_input():
         projection.surface_center(3.0 * rays, rays, iters=-1)
     with pytest.raises(ValueError, match="rays must have shape"):
         projection.surface_center(3.0 * rays, rays[..., :10])
+    with pytest.raises(ValueError, match="at least 2x2"):
+        projection.surface_center(torch.ones(1, 3, 1, 5), torch.ones(1, 3, 1, 5))
