@@ -458,11 +458,16 @@ def test_log_tracks_the_rays_against_the_true_camera(data, tmp_path, mode):
         assert abs(got - expected) < 0.5, (got, expected)
 
 
-def test_surface_window_centres_train_and_a_bad_centre_is_one_line(data, tmp_path):
-    """model.window_center: surface trains (finite losses); a typo is one line."""
+def test_surface_window_centres_train_and_a_bad_centre_is_one_line(data, tmp_path, monkeypatch):
+    """model.window_center: surface trains on projection.surface_center's centres (finite losses);
+    a typo is one line."""
+    calls = []
+    real = projection.surface_center
+    monkeypatch.setattr(projection, "surface_center", lambda *a, **k: calls.append(1) or real(*a, **k))
     rows = Trainer(tiny(data, tmp_path, **{"model.window_center": "surface", "schedules.window.start": 3,
                                            "schedules.window.end": 3, "train.steps": 3})).train()
     assert all(torch.isfinite(torch.tensor(r["loss"])) for r in rows)
+    assert len(calls) == 3 * 2  # one per step and context
     with pytest.raises(ConfigError) as info:
         NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 64, "window_center": "pixel"})
     assert "window_center" in _one_line(info.value) and "pixel" in str(info.value)
