@@ -172,7 +172,7 @@ class NRSModel(nn.Module):
             P = poses.transform_points(T_ctx_from_tgt.detach(), depth.detach() * template.rays().to(depth.dtype))
             u, v, ok = template._project(P[:, 0], P[:, 1], P[:, 2])  # eq. 3, also outside the image
             # grazing points (< ~0.6 deg in front of the image plane) project far away: not a centre
-            ok = ok & (P[:, 2] ** 2 > 1e-4 * (P * P).sum(1)) & torch.isfinite(u) & torch.isfinite(v)
+            ok = ok & (P[:, 2] > 1e-2 * (P * P).sum(1).sqrt()) & torch.isfinite(u) & torch.isfinite(v)
             grid = cameras.pixel_grid(self.height, self.width, P.dtype, P.device)  # (1,H,W,2) pixel (u, v)
             return torch.where(ok[..., None], torch.stack([u, v], -1), grid.expand(*u.shape, 2))
 

@@ -42,7 +42,8 @@ __all__ = ["ConfigError", "load_config", "Trainer", "load_checkpoint", "flip_bat
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
 CHECKPOINT = "checkpoint.pt"
 LOG_FIELDS = ("step", "epoch", "loss", "photometric", "smoothness", "lambda_r", "temperature", "window", "lr",
-              "rays_median_deg")  # rays_median_deg: the model's rays vs the data's true rays (nan if unknown)
+              "rays_median_deg")  # the model's rays vs the data's true rays: on logged steps and with a
+                                  # callback (~9 ms at 64x96, batch 4), else nan; nan without true rays
 
 
 # ----------------------------------------------------------------------------------------------
@@ -487,7 +488,10 @@ class Trainer:
                "lambda_r": sched["lambda_r"],
                "temperature": sched["temperature"] if self._softmax else float("nan"),
                "window": sched["window"], "lr": self.optimizer.param_groups[0]["lr"],
-               "rays_median_deg": self._ray_error(out["pred"]["rays"], batch["flipped"])}
+               "rays_median_deg": float("nan")}
+        step = self.step + 1
+        if self.callback is not None or step % int(tr["log_every"]) == 0 or step == int(tr["steps"]):
+            row["rays_median_deg"] = self._ray_error(out["pred"]["rays"], batch["flipped"])
         out["batch"] = batch
         return row, out
 
@@ -518,6 +522,7 @@ class Trainer:
             with open(self.out / "config.yaml", "w") as f:
                 yaml.safe_dump(_plain(self.cfg), f, sort_keys=False)
             self._trim_log()
+            self._log_fields = self._existing_log_fields()
         bar = tqdm(total=total, initial=self.step, desc=f"train {self.model.mode}",
                    disable=not (self.is_main and tr.get("progress", True)), dynamic_ncols=True)
         done_here = 0
@@ -574,18 +579,22 @@ class Trainer:
     def _log(self, row: dict, writer) -> None:
         path = self.out / "losses.csv"
         new = not path.is_file()
-        fields = LOG_FIELDS
-        if not new:  # a log begun by an older version keeps its own columns
-            with open(path, newline="") as f:
-                fields = next(csv.reader(f), None) or LOG_FIELDS
         with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=self._log_fields if not new else LOG_FIELDS, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerow(row)
         if writer is not None:
             for k in ("loss", "photometric", "smoothness", "lambda_r", "temperature"):
                 writer.add_scalar(k, row[k], row["step"])
+
+    def _existing_log_fields(self) -> tuple:
+        """Columns of losses.csv: a log begun by an older version keeps its own on resume."""
+        path = self.out / "losses.csv"
+        if not path.is_file():
+            return LOG_FIELDS
+        with open(path, newline="") as f:
+            return tuple(next(csv.reader(f), None) or LOG_FIELDS)
 
     def _trim_log(self) -> None:
         """Drop log rows past the current step (written after the checkpoint we resume from)."""

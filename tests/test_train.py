@@ -471,3 +471,18 @@ def test_surface_window_centres_train_and_a_bad_centre_is_one_line(data, tmp_pat
     with pytest.raises(ConfigError) as info:
         NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 64, "window_center": "pixel"})
     assert "window_center" in _one_line(info.value) and "pixel" in str(info.value)
+
+
+def test_resumed_log_of_an_older_version_keeps_its_columns(data, tmp_path):
+    """A losses.csv written without rays_median_deg gets rows with its own columns on resume."""
+    Trainer(tiny(data, tmp_path, **{"train.steps": 4, "train.stop_after": 2})).train()
+    old = [c for c in read_log(tmp_path)[0] if c != "rays_median_deg"]
+    with open(tmp_path / "losses.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=old, extrasaction="ignore")
+        w.writeheader()
+        w.writerows([{"step": 1, "epoch": 0}, {"step": 2, "epoch": 0}])
+    Trainer(tiny(data, tmp_path, **{"train.steps": 4}), resume=True).train()
+    with open(tmp_path / "losses.csv", newline="") as f:
+        lines = list(csv.reader(f))
+    assert lines[0] == old
+    assert [int(r[0]) for r in lines[1:]] == [1, 2, 3, 4] and all(len(r) == len(old) for r in lines[1:])
