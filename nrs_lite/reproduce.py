@@ -131,10 +131,16 @@ def _drop_unset(obj):
     return obj
 
 
-def _hash_config(cfg: dict) -> str:
+def _hash_config(cfg: dict, legacy: bool = False) -> str:
     """Hash of what a row's result depends on. Cosmetic keys (``_NOT_HASHED``...) and unset (null)
-    options are left out, so a new option that defaults to null does not invalidate finished rows."""
+    options are left out, so a new option that defaults to null does not invalidate finished rows.
+    Synthetic data is named by its folder alone (what is rendered there is ``data.synthetic``, which
+    is hashed), so moving the checkout or ``--data-dir`` keeps finished rows; ``legacy=True`` is the
+    hash before 2026-12-15, with the absolute folder (accepted, then rewritten, by ``run_row``)."""
     cfg = _drop_unset(copy.deepcopy(cfg))
+    data = cfg.get("data") or {}
+    if not legacy and data.get("synthetic") and data.get("root"):
+        data["root"] = Path(data["root"]).name
     for key in _NOT_HASHED:
         cfg.pop(key, None)
     for key in _NOT_HASHED_TRAIN:
@@ -203,15 +209,19 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     run_dir = Path(cfg["out"])
     row_dir = run_dir.parent
     key = _hash_config(cfg)
+    same = {key, _hash_config(cfg, legacy=True)}  # rows finished before the hash named folders alone
     done = _read_json(row_dir / "metrics.json")
-    if done is not None and done.get("config_hash") == key:
+    if done is not None and done.get("config_hash") in same:
+        if done["config_hash"] != key:  # migrate: from now on the row survives a moved checkout
+            done["config_hash"] = key
+            evaluation.write_json(row_dir / "metrics.json", done)
         _log(f"[{table['name']}] {row['id']}: done before, skipped ({row_dir / 'metrics.json'})")
         done["skipped"] = True
         return done
     if (
         run_dir.exists()
         and (run_dir / "config_hash").is_file()
-        and (run_dir / "config_hash").read_text().strip() != key
+        and (run_dir / "config_hash").read_text().strip() not in same
     ):
         _log(f"[{table['name']}] {row['id']}: config changed, training from scratch")
         shutil.rmtree(run_dir)

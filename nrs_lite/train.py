@@ -85,7 +85,13 @@ def parse_overrides(items) -> list[tuple[str, object]]:
         if "=" not in item:
             raise ConfigError(f"override: expected key=value, got {item!r}")
         key, text = item.split("=", 1)
-        out.append((key.strip(), yaml.safe_load(text)))
+        value = yaml.safe_load(text)
+        if isinstance(value, str) and any(c.isdigit() for c in value):  # YAML 1.1 reads 1e-3 (no dot) as a string: take it as the number it is
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        out.append((key.strip(), value))
     return out
 
 

@@ -1,6 +1,7 @@
 """reproduce.py: table configs are valid; a tiny table run writes the schema; reruns skip/resume."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -153,3 +154,39 @@ def test_config_hash_ignores_cosmetic_and_unset_keys_only():
     changed = json.loads(json.dumps(cfg))
     changed["data"]["val_sequence"] = "val2"  # null -> set is a change
     assert reproduce._hash_config(changed) != key
+
+
+def test_finished_rows_survive_a_moved_checkout_and_the_old_hash(tmp_path, capsys, monkeypatch):
+    """Moving results + data (a moved checkout) keeps finished rows; a row hashed the old way (with
+    the absolute data folder) is skipped too, and its hash rewritten to the new one."""
+    import shutil
+
+    monkeypatch.delenv("NRS_FAST", raising=False)
+
+    def call(base):
+        args = ["--table", "fisheye", "--rows", "pinhole_dummy", "--results", str(base / "results"),
+                "--data-dir", str(base / "data"), "--no-figures"]
+        assert reproduce.main(args + TINY) == 0
+        return capsys.readouterr().err
+
+    assert "pinhole_dummy: training" in call(tmp_path / "a")
+    shutil.move(tmp_path / "a", tmp_path / "b")
+    err = call(tmp_path / "b")
+    assert "done before, skipped" in err and "training" not in err
+
+    metrics = tmp_path / "b" / "results" / "fisheye" / "pinhole_dummy" / "metrics.json"
+    row = json.loads(metrics.read_text())
+    here = json.loads(json.dumps(row["config"]))  # the config as the current checkout derives it
+    here["data"]["root"] = str(tmp_path / "b" / "data" / Path(here["data"]["root"]).name)
+    new_key, legacy = row["config_hash"], reproduce._hash_config(here, legacy=True)
+    assert legacy != new_key and reproduce._hash_config(here) == new_key
+    row["config_hash"] = legacy
+    metrics.write_text(json.dumps(row))
+    err = call(tmp_path / "b")
+    assert "done before, skipped" in err and "training" not in err
+    assert json.loads(metrics.read_text())["config_hash"] == new_key
+    # a real change still retrains
+    args = ["--table", "fisheye", "--rows", "pinhole_dummy", "--results", str(tmp_path / "b" / "results"),
+            "--data-dir", str(tmp_path / "b" / "data"), "--no-figures"]
+    assert reproduce.main(args + TINY + ["train.lr=1e-3"]) == 0
+    assert "config changed" in capsys.readouterr().err

@@ -297,6 +297,12 @@ def test_unknown_key_is_one_line():
     assert "stepz" in _one_line(info.value)
 
 
+def test_overrides_read_numbers_as_numbers():
+    cfg = load_config(None, ["train.lr=1e-3", "train.steps=7", "out=runs/x1", "model.camera_mode=oracle"], fast=False)
+    assert cfg["train"]["lr"] == 1e-3 and cfg["train"]["steps"] == 7
+    assert cfg["out"] == "runs/x1" and cfg["model"]["camera_mode"] == "oracle"
+
+
 def test_window_larger_than_image_is_one_line(data, tmp_path):
     with pytest.raises(ConfigError) as info:
         Trainer(tiny(data, tmp_path / "w", **{"schedules.window.start": 41, "schedules.window.end": 41}))
