@@ -8,7 +8,13 @@ This isolates the ray-surface part of NRS from depth and pose learning: it shows
 rays can converge at all, and how the width of the softmax kernel changes that.
 
     python bench/ray_learning.py [--widths 1 2 3] [--steps 400] [--lr 0.05] [--window 11]
-                                 [--center template|surface] [--threads 1]
+                                 [--center template|surface] [--init template|true]
+                                 [--decay none|cosine] [--cell 8] [--levels 1]
+                                 [--pitch-of template|surface] [--threads 1]
+
+``--init true`` starts from the grid closest to the true rays (least squares) instead of the
+template: if the error then grows, the loss's minimum is not at the true camera (or the step size
+keeps the rays from settling there); ``--decay cosine`` anneals the learning rate to 0.
 
 Prints, per width (in ray pitches), the mean / median angular error to the true rays every 50
 steps, over the pixels that see a surface in some frame (sky pixels get no gradient here: their
@@ -44,23 +50,49 @@ def load(root: Path):
             items[0]["rays"][None], items[0]["valid"][None])
 
 
+def surface(q0: torch.Tensor, grids) -> torch.Tensor:
+    """Rays of the template + the sum of the upsampled residual grids (one grid: NRSModel with
+    ``ray_residual: grid``; several: a pyramid of ever coarser cells)."""
+    up = sum(F.interpolate(g, size=q0.shape[-2:], mode="bilinear", align_corners=True) for g in grids)
+    return F.normalize(q0 + up, dim=1)
+
+
+def fit_grid(q0: torch.Tensor, grids, true: torch.Tensor, mask: torch.Tensor, iters: int = 1500) -> None:
+    """Set ``grids`` (in place) to the residual whose rays are closest to ``true`` on ``mask`` (least squares)."""
+    gs = [g.detach().clone().requires_grad_(True) for g in grids]
+    opt = torch.optim.Adam(gs, lr=0.02)
+    for _ in range(iters):
+        loss = ((surface(q0, gs) - true) ** 2).sum(1, keepdim=True)[mask].mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        for g, fitted in zip(grids, gs):
+            g.copy_(fitted)
+
+
 def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4, seed: int = 0,
-        window: int = 11, center: str = "template") -> list:
+        window: int = 11, center: str = "template", init: str = "template", decay: str = "none",
+        levels: int = 1, pitch_of: str = "template") -> list:
     meta, images, contexts, depth, T_all, true, valid = data
     H, W = images.shape[-2:]
     torch.manual_seed(seed)
     model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "camera": meta["camera"],
                       "ray_residual": "grid", "ray_grid_cell": cell})
     q0 = model.template.reshape(1, 3, H, W)
-    grid = model.ray_grid
-    opt = torch.optim.Adam([grid], lr=lr)
+    grids = [model.ray_grid] + [torch.zeros(1, 3, H // (cell << k), W // (cell << k), requires_grad=True)
+                                for k in range(1, levels)]
+    if init == "true":
+        fit_grid(q0, grids, true, valid)
+    opt = torch.optim.Adam(grids, lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps) if decay == "cosine" else None
     pitch = float(projection.angular_pitch(model.template).nanmedian())
     temperature = projection.temperature_for_width(width * pitch)
     seen = (depth > 0).any(0, keepdim=True) & valid
     template = model._template_pinhole(torch.zeros(batch, dtype=torch.bool), batch, "cpu", torch.float32)
     rows = []
     for step in range(steps + 1):
-        q = F.normalize(q0 + F.interpolate(grid, size=(H, W), mode="bilinear", align_corners=True), dim=1)
+        q = surface(q0, grids)
         if step % 50 == 0:
             e = metrics.ray_angular_error(q.detach(), true, mask=seen)
             rows.append((step, e["mean_deg"], e["median_deg"]))
@@ -69,6 +101,9 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
         t = torch.randint(0, images.shape[0], (batch,))
         d = depth[t]
         qb = q.expand(batch, 3, H, W)
+        tau = temperature
+        if pitch_of == "surface":  # the width counts pitches of the surface now searched (seen pixels)
+            tau = temperature * float(projection.angular_pitch(q.detach(), seen)) ** 2 / pitch ** 2
         synths, masks = [], []
         for c in range(contexts.shape[1]):
             T = T_all[t, c]
@@ -77,7 +112,7 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
                 c0 = projection.surface_center(P, qb.detach())
             else:
                 c0 = model.window_center(template, d, T)
-            uv, ok = projection.softmax_project(P, qb, temperature, window=window, center=c0, return_valid=True)
+            uv, ok = projection.softmax_project(P, qb, tau, window=window, center=c0, return_valid=True)
             s, m = warp.warp(contexts[t, c], uv, ok)
             synths.append(s)
             masks.append(m)
@@ -86,6 +121,8 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if sched is not None:
+            sched.step()
     return rows
 
 
@@ -96,6 +133,14 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=0.05, help="Adam learning rate of the residual grid")
     ap.add_argument("--window", type=int, default=11, help="association window (odd)")
     ap.add_argument("--center", default="template", choices=["template", "surface"], help="window centres")
+    ap.add_argument("--init", default="template", choices=["template", "true"],
+                    help="start from the template or from the grid closest to the true rays")
+    ap.add_argument("--decay", default="none", choices=["none", "cosine"], help="learning-rate schedule")
+    ap.add_argument("--cell", type=int, default=8, help="residual grid cell in pixels")
+    ap.add_argument("--levels", type=int, default=1,
+                    help="residual = sum of this many grids, cells cell * 2^k (a pyramid; 1 = one grid)")
+    ap.add_argument("--pitch-of", default="template", choices=["template", "surface"],
+                    help="kernel widths in pitches of the template (fixed) or of the surface at each step")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--data", default="data/synthetic/bench_fisheye_64x96_t60_pan8_nod3")
     args = ap.parse_args()
@@ -105,9 +150,12 @@ def main() -> None:
     data = load(root / "train")
     for width in args.widths:
         t0 = time.perf_counter()
-        rows = run(width, args.steps, args.lr, data, window=args.window, center=args.center)
+        rows = run(width, args.steps, args.lr, data, cell=args.cell, window=args.window, center=args.center,
+                   init=args.init, decay=args.decay, levels=args.levels, pitch_of=args.pitch_of)
         trace = " ".join(f"{s}:{m:.1f}/{md:.1f}" for s, m, md in rows)
-        print(f"width {width:g} pitches, window {args.window} on the {args.center}: step:mean/median deg {trace}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(f"width {width:g} pitches of the {args.pitch_of}, window {args.window} on the {args.center}, from the {args.init}, lr {args.lr:g}"
+              f" ({args.decay} decay), cell {args.cell} x {args.levels} levels: step:mean/median deg {trace}  ({time.perf_counter() - t0:.0f} s)",
+              flush=True)
 
 
 if __name__ == "__main__":

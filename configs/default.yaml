@@ -81,6 +81,8 @@ schedules:
                          # half resolution is wider than an 11-window at a wide template's edges (depth collapses)
     fraction: 0.5        # anneal over this fraction of training, then hold
     kind: geometric
+    pitch_of: null       # the pitch the widths count: null/template = the template's, fixed at the start;
+                         # surface = the ray surface searched at each step (its median pitch, per item)
   window:                # k x k search window of the patch-based association (odd; null = full image)
     start: 11            # the paper: 41 at 192x640 on the half-resolution ray surface. Windows are centred on
     end: 11              # the template's flow (NRSModel.window_center), so 11 pixels (+-5) only have to cover

@@ -317,6 +317,14 @@ class NRSModel(nn.Module):
                  and float(sched.get("lambda_r", 1.0)) > 0)
         rays_net = pred["rays"].detach() if split else pred["rays"]
         cam_net = cameras.RaySurface(rays_net, cam.valid_mask()) if split else cam
+        temperature, ray_temperature = sched.get("temperature"), sched.get("ray_temperature")
+        if sched.get("pitch_unit") and isinstance(cam, cameras.RaySurface):
+            # schedules.temperature.pitch_of: surface -- widths in pitches of the surface searched now, over
+            # the pixels the loss uses (a 190 deg fisheye's are ~2.4x further apart than the dummy template's)
+            ratio = (projection.angular_pitch(rays_net.detach(), mask) / sched["pitch_unit"]) ** 2
+            ratio = torch.nan_to_num(ratio, nan=1.0).clamp(1e-2, 1e2)
+            temperature = temperature * ratio
+            ray_temperature = None if ray_temperature is None else ray_temperature * ratio
         photo, smooth, ray_photo = 0.0, 0.0, 0.0
         first = None
 
@@ -339,14 +347,13 @@ class NRSModel(nn.Module):
                                                      rays_net.detach(), ray_mask=cam.valid_mask()) for c in range(C)]
             elif pred["template"] is not None and sched["window"] is not None:
                 centers = [self.window_center(pred["template"], depth, Ts[c]) for c in range(C)]
-            rep, synths = synthesize(cam_net, points, Ts, centers, sched.get("temperature"))
+            rep, synths = synthesize(cam_net, points, Ts, centers, temperature)
             sm = losses.smoothness_loss(pred["inv_depth"][s], target, mask) / (2 ** s)
             photo = photo + rep["loss"]
             smooth = smooth + sm
             if split:
                 d = depth.detach()
-                ray_rep, _ = synthesize(cam, d * pred["rays"], [T.detach() for T in Ts], centers,
-                                        sched["ray_temperature"])
+                ray_rep, _ = synthesize(cam, d * pred["rays"], [T.detach() for T in Ts], centers, ray_temperature)
                 ray_photo = ray_photo + ray_rep["loss"]
             if first is None:
                 first = (synths, rep["mask"])

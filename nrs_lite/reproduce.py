@@ -56,6 +56,8 @@ LABEL = "CPU-scale synthetic reproduction"
 # settings that do not change what a row computes (left out of the config hash)
 _NOT_HASHED = ("out", "device")
 _NOT_HASHED_TRAIN = ("progress", "checkpoint_every", "log_every", "stop_after", "tensorboard")
+_PINHOLE_MODES = ("pinhole_known", "pinhole_dummy", "pinhole_learned")
+_RAY_ONLY_MODEL_KEYS = ("ray_residual", "ray_grid_cell", "window_center")
 
 METRIC_NAMES = {
     "abs_rel": "Abs Rel",
@@ -135,12 +137,19 @@ def _hash_config(cfg: dict, legacy: bool = False) -> str:
     """Hash of what a row's result depends on. Cosmetic keys (``_NOT_HASHED``...) and unset (null)
     options are left out, so a new option that defaults to null does not invalidate finished rows.
     Synthetic data is named by its folder alone (what is rendered there is ``data.synthetic``, which
-    is hashed), so moving the checkout or ``--data-dir`` keeps finished rows; ``legacy=True`` is the
-    hash before 2026-12-15, with the absolute folder (accepted, then rewritten, by ``run_row``)."""
+    is hashed), so moving the checkout or ``--data-dir`` keeps finished rows; pinhole rows leave out
+    the ray surface's settings they never use. ``legacy=True`` is the hash before 2026-12-15 (the
+    absolute folder, every key); ``run_row`` also accepts a finished row whose stored config hashes
+    to the current key, and rewrites its hash."""
     cfg = _drop_unset(copy.deepcopy(cfg))
     data = cfg.get("data") or {}
     if not legacy and data.get("synthetic") and data.get("root"):
         data["root"] = Path(data["root"]).name
+    if not legacy and (cfg.get("model") or {}).get("camera_mode") in _PINHOLE_MODES:
+        # an analytic pinhole row never uses the ray surface's settings (softmax, windows, residual)
+        cfg.pop("schedules", None)
+        for key in _RAY_ONLY_MODEL_KEYS:
+            cfg["model"].pop(key, None)
     for key in _NOT_HASHED:
         cfg.pop(key, None)
     for key in _NOT_HASHED_TRAIN:
@@ -211,6 +220,8 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     key = _hash_config(cfg)
     same = {key, _hash_config(cfg, legacy=True)}  # rows finished before the hash named folders alone
     done = _read_json(row_dir / "metrics.json")
+    if done is not None and isinstance(done.get("config"), dict) and _hash_config(done["config"]) == key:
+        same.add(done.get("config_hash"))  # the finished row's own config, hashed the current way, agrees
     if done is not None and done.get("config_hash") in same:
         if done["config_hash"] != key:  # migrate: from now on the row survives a moved checkout
             done["config_hash"] = key

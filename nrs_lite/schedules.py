@@ -153,6 +153,12 @@ class TrainingSchedules:
         # widths in pitches count pitches of the ray field that is searched: the half-resolution
         # surface of the coarse association has twice the pitch, so 4x the temperature (T = width^2)
         self._in_pitches = not ({"start", "end"} & set(self.config["temperature"]))
+        pitch_of = self.config["temperature"].get("pitch_of") or "template"
+        if pitch_of not in PITCH_OF:
+            raise ValueError(f"temperature pitch_of: expected one of {PITCH_OF} (or null), got {pitch_of!r}")
+        # pitch_of surface: at() also returns the template pitch the temperature was built on, and the
+        # model rescales it to the pitch of the surface it searches (NRSModel.forward)
+        self._pitch_unit = self.config["pitch"] if pitch_of == "surface" and self._in_pitches else None
         self.step = 0
 
     def at(self, step: int | None = None) -> dict:
@@ -163,7 +169,8 @@ class TrainingSchedules:
         if coarse and self._in_pitches:
             temperature *= COARSE_PITCH_RATIO ** 2
         return {"lambda_r": self.lambda_r(s), "temperature": temperature,
-                "window": self.window(s), "coarse": coarse, "ray_temperature": self._ray_temperature}
+                "window": self.window(s), "coarse": coarse, "ray_temperature": self._ray_temperature,
+                "pitch_unit": self._pitch_unit}
 
     def advance(self) -> None:
         """Move to the next optimisation step."""
@@ -179,7 +186,8 @@ class TrainingSchedules:
         self.step = int(state["step"])
 
 
-_TEMPERATURE_KEYS = {"start", "end", "start_pitches", "end_pitches", "fraction", "kind"}
+_TEMPERATURE_KEYS = {"start", "end", "start_pitches", "end_pitches", "fraction", "kind", "pitch_of"}
+PITCH_OF = ("template", "surface")
 
 
 def make_temperature(total_steps: int, cfg: dict, pitch: float | None = None):
@@ -189,6 +197,7 @@ def make_temperature(total_steps: int, cfg: dict, pitch: float | None = None):
     unknown = set(cfg) - _TEMPERATURE_KEYS
     if unknown:
         raise ValueError(f"temperature: unknown keys {sorted(unknown)}, expected some of {sorted(_TEMPERATURE_KEYS)}")
+    cfg = {k: v for k, v in cfg.items() if k != "pitch_of"}  # (read by TrainingSchedules)
     fraction = _check_fraction("temperature fraction", cfg.get("fraction", 1.0))
     steps = max(1, int(round(fraction * total_steps)))
     kind = cfg.get("kind", "geometric")

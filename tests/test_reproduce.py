@@ -185,8 +185,32 @@ def test_finished_rows_survive_a_moved_checkout_and_the_old_hash(tmp_path, capsy
     err = call(tmp_path / "b")
     assert "done before, skipped" in err and "training" not in err
     assert json.loads(metrics.read_text())["config_hash"] == new_key
+    # a hash from another version of the hash function: the row's stored config decides
+    row = json.loads(metrics.read_text())
+    row["config_hash"] = "0123456789abcdef"
+    metrics.write_text(json.dumps(row))
+    err = call(tmp_path / "b")
+    assert "done before, skipped" in err and "training" not in err
+    assert json.loads(metrics.read_text())["config_hash"] == new_key
     # a real change still retrains
     args = ["--table", "fisheye", "--rows", "pinhole_dummy", "--results", str(tmp_path / "b" / "results"),
             "--data-dir", str(tmp_path / "b" / "data"), "--no-figures"]
     assert reproduce.main(args + TINY + ["train.lr=1e-3"]) == 0
     assert "config changed" in capsys.readouterr().err
+
+
+def test_pinhole_rows_ignore_the_ray_surface_settings():
+    cfg = train.load_config(None, {"model.camera_mode": "pinhole_dummy"}, fast=False)
+    key = reproduce._hash_config(cfg)
+    other = json.loads(json.dumps(cfg))
+    other["schedules"]["temperature"]["pitch_of"] = "surface"
+    other["schedules"]["window"]["start"] = 21
+    other["model"]["ray_residual"] = "grid"
+    assert reproduce._hash_config(other) == key
+    other["model"]["max_depth"] = 50.0  # depth range: used by every mode
+    assert reproduce._hash_config(other) != key
+    ray = json.loads(json.dumps(cfg))
+    ray["model"]["camera_mode"] = "nrs_dummy"
+    changed = json.loads(json.dumps(ray))
+    changed["schedules"]["temperature"]["pitch_of"] = "surface"
+    assert reproduce._hash_config(changed) != reproduce._hash_config(ray)

@@ -492,3 +492,45 @@ def test_resumed_log_of_an_older_version_keeps_its_columns(data, tmp_path):
         lines = list(csv.reader(f))
     assert lines[0] == old
     assert [int(r[0]) for r in lines[1:]] == [1, 2, 3, 4] and all(len(r) == len(old) for r in lines[1:])
+
+
+def test_temperature_in_pitches_of_the_searched_surface(data, tmp_path, monkeypatch):
+    """schedules.temperature.pitch_of: surface -- the kernel keeps its width in pitches of the ray
+    surface being searched, not of the template it started from (numpy pitch of the true fisheye
+    rays vs the dummy template's); the default (template) keeps the template's temperature."""
+    import numpy as np
+
+    seen = []
+    real = projection.softmax_project
+    monkeypatch.setattr(projection, "softmax_project",
+                        lambda p, r, t, *a, **k: seen.append(torch.as_tensor(t).flatten()) or real(p, r, t, *a, **k))
+    over = {"train.steps": 1, "train.batch_size": 2}
+    true = np.load(data / "train" / "rays.npy").astype(np.float64)
+    H, W = true.shape[1:]
+    # a ray surface equal to the fisheye: nrs_dummy whose residual grid holds (true - template)
+    for pitch_of in ("template", "surface"):
+        seen.clear()
+        tr = Trainer(tiny(data, tmp_path / pitch_of, **{**over, "model.ray_residual": "grid", "model.ray_grid_cell": 1,
+                                                       "schedules.lambda_r.start": 1.0,
+                                                       "schedules.temperature.pitch_of": pitch_of}))
+        with torch.no_grad():
+            tr.model.ray_grid.copy_(torch.from_numpy(true).float()[None] - tr.model.template.reshape(1, 3, H, W))
+        tr.train()
+        base = tr.schedules.at(0)["temperature"]
+        got = torch.cat(seen)
+        if pitch_of == "template":
+            assert torch.allclose(got, torch.full_like(got, base))
+            continue
+        t = true / np.linalg.norm(true, axis=0)
+        ang = lambda a, b: np.arctan2(np.linalg.norm(np.cross(a, b, axis=0), axis=0), (a * b).sum(0))  # noqa: E731
+        valid = np.load(data / "train" / "valid.npy").reshape(H, W) > 0
+        pairs = np.concatenate([ang(t[:, :, 1:], t[:, :, :-1])[valid[:, 1:] & valid[:, :-1]],
+                                ang(t[:, 1:], t[:, :-1])[valid[1:] & valid[:-1]]])
+        q0 = tr.model.template.reshape(3, H, W).double().numpy()  # the dummy pinhole's rays
+        pitch0 = np.median(np.concatenate([ang(q0[:, :, 1:], q0[:, :, :-1]).ravel(), ang(q0[:, 1:], q0[:, :-1]).ravel()]))
+        expected = base * (np.median(pairs) / pitch0) ** 2
+        assert abs(np.median(pairs) / pitch0 - 1) > 0.2  # the fisheye's pitch differs: the check can fail
+        assert torch.allclose(got, torch.full_like(got, expected), rtol=0.03), (got, expected)
+    with pytest.raises(ConfigError) as info:
+        load_config(None, {"schedules.temperature.pitch_of": "pixels"}, fast=False)
+    assert "pitch_of" in _one_line(info.value)
