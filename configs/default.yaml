@@ -83,8 +83,8 @@ schedules:
     kind: geometric
     pitch_of: surface    # the pitch the widths count: surface = of the ray surface searched, at each step (median
                          # over the pixels the loss uses, per item); template (or null) = the template's, fixed at
-                         # the start (before 2026-12-15). A 190 deg fisheye's pitch is 2.2x the dummy template's: with
-                         # `template` its kernel is 0.45 true pitches, and with the true rays held fixed depth reached
+                         # the start (before 2026-12-15). A 190 deg fisheye's pitch is 2.7x the dummy template's: with
+                         # `template` its kernel is 0.36 true pitches, and with the true rays held fixed depth reached
                          # abs rel 0.403 instead of 0.272 (the analytic oracle: 0.302), README "Learning the ray surface"
   window:                # k x k search window of the patch-based association (odd; null = full image)
     start: 11            # the paper: 41 at 192x640 on the half-resolution ray surface. Windows are centred on

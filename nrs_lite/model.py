@@ -320,7 +320,7 @@ class NRSModel(nn.Module):
         temperature, ray_temperature = sched.get("temperature"), sched.get("ray_temperature")
         if sched.get("pitch_unit") and isinstance(cam, cameras.RaySurface):
             # schedules.temperature.pitch_of: surface -- widths in pitches of the surface searched now, over
-            # the pixels the loss uses (a 190 deg fisheye's are ~2.4x further apart than the dummy template's)
+            # the pixels the loss uses (a 190 deg fisheye's are ~2.7x further apart than the dummy template's)
             ratio = (projection.angular_pitch(rays_net.detach(), mask) / sched["pitch_unit"]) ** 2
             ratio = torch.nan_to_num(ratio, nan=1.0).clamp(1e-2, 1e2)
             temperature = temperature * ratio

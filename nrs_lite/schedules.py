@@ -116,7 +116,10 @@ class TrainingSchedules:
         temperature: dict for :class:`nrs_lite.projection.TemperatureSchedule`: ``start``/``end``
             temperatures, or ``start_pitches``/``end_pitches`` kernel widths in units of the ray
             field's angular pitch (needs ``pitch``, T = (n * pitch)^2), plus ``fraction`` of
-            training to anneal over (default 1.0) and ``kind`` ("geometric", "linear", "cosine").
+            training to anneal over (default 1.0) and ``kind`` ("geometric", "linear", "cosine"),
+            and ``pitch_of``: "template" (or None; widths count ``pitch``) or "surface" (``at()``
+            also returns ``pitch_unit`` = ``pitch``, and the model rescales the temperature by
+            (pitch of the surface it searches / ``pitch_unit``)^2 at every step).
         window: dict(start, end, begin_fraction, end_fraction) for :class:`WindowSchedule`.
         coarse_until: fraction of training with coarse (half-resolution) association.
         pitch: angular pitch in radians of the template ray field (see ``projection.angular_pitch``).
