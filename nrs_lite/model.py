@@ -79,7 +79,9 @@ class NRSModel(nn.Module):
 
     ``camera_mode``, ``height``, ``width``, ``min_depth``, ``max_depth``, ``num_scales``,
     ``pretrained``, ``ray_residual`` (``decoder``: the paper's per-frame tanh residual; ``grid``: one
-    learned residual grid of ``ray_grid_cell`` pixels for the camera), and, filled in from the data
+    learned residual grid of ``ray_grid_cell`` pixels for the camera), ``mask_candidates`` (ray
+    surfaces: the loss's ``target_mask`` also limits which context pixels eq. 10 may associate a
+    point with, default True), and, filled in from the data
     by the trainer, ``camera`` (the meta.json camera dict or None). ``true_rays``/``true_valid``
     (3,H,W)/(1,H,W) are needed by ``oracle`` without an analytic camera; they are stored as
     buffers so a checkpoint is self-contained.
@@ -102,6 +104,9 @@ class NRSModel(nn.Module):
         if residual not in ("decoder", "grid"):
             raise ConfigError(f"model.ray_residual: expected 'decoder' or 'grid', got {residual!r}")
         self.center_mode = self.config.get("window_center") or "template"
+        self.mask_candidates = self.config.get("mask_candidates", True)
+        if not isinstance(self.mask_candidates, bool):
+            raise ConfigError(f"model.mask_candidates: expected true or false, got {self.mask_candidates!r}")
         if self.center_mode not in ("template", "surface"):
             raise ConfigError(f"model.window_center: expected 'template', 'surface' or null, got {self.center_mode!r}")
         learned = mode in ("nrs_known", "nrs_dummy")
@@ -258,17 +263,20 @@ class NRSModel(nn.Module):
         return poses.pose_vec_to_mat(self.pose_net(target, context), rotation="euler")
 
     # ------------------------------------------------------------------------------------------
-    def project(self, cam, points: torch.Tensor, sched: dict, center: torch.Tensor | None = None):
+    def project(self, cam, points: torch.Tensor, sched: dict, center: torch.Tensor | None = None,
+                ray_mask: torch.Tensor | None = None):
         """Project context-frame points with the batch's camera -> (uv, valid (B,H,W)).
 
         Ray surfaces use the softmax projection (eq. 10); a windowed search is centred on
-        ``center`` (B,H,W,2) (e.g. :meth:`window_center`), else on each target pixel.
+        ``center`` (B,H,W,2) (e.g. :meth:`window_center`), else on each target pixel. Candidate
+        rays are the camera's valid ones, and of those only where ``ray_mask`` (B,1,H,W) is True.
         """
         if not isinstance(cam, cameras.RaySurface):
             return cam.project(points)
+        cand = cam.valid_mask() if ray_mask is None else cam.valid_mask() & ray_mask.bool()
         return projection.softmax_project(points, cam.rays(), sched["temperature"], window=sched["window"],
                                           center=center if sched["window"] is not None else None,
-                                          ray_mask=cam.valid_mask(), return_valid=True,
+                                          ray_mask=cand, return_valid=True,
                                           coarse=bool(sched.get("coarse", False)))
 
     def forward(self, target: torch.Tensor, contexts: torch.Tensor, sched: dict,
@@ -309,6 +317,9 @@ class NRSModel(nn.Module):
         mask = pred["valid"].expand(B, 1, self.height, self.width)
         if target_mask is not None:
             mask = mask & target_mask.bool()
+        # model.mask_candidates: context pixels that do not see the world (outside a fisheye's image
+        # circle, a mirror's mask) are no candidates of eq. 10 either; the camera is the same in all frames
+        cand = target_mask if (target_mask is not None and self.mask_candidates) else None
         Ts = [self.pose(net_input, net_contexts[:, c]) for c in range(C)]
         # decoupled ray gradient (schedules.ray_temperature_pitches): depth and pose learn through a
         # projection onto the detached rays at the schedule's temperature; the rays learn through a
@@ -332,7 +343,7 @@ class NRSModel(nn.Module):
             synths, masks = [], []
             for c in range(C):
                 uv, valid = self.project(camera, poses.transform_points(Tc[c], points),
-                                         dict(sched, temperature=temperature), center=centers[c])
+                                         dict(sched, temperature=temperature), center=centers[c], ray_mask=cand)
                 synth, m = warp.warp(contexts[:, c], uv, valid)
                 synths.append(synth)
                 masks.append(m)
@@ -344,7 +355,8 @@ class NRSModel(nn.Module):
             centers = [None] * C  # window centres (no gradient), shared by both projections
             if sched["window"] is not None and self.center_mode == "surface" and isinstance(cam, cameras.RaySurface):
                 centers = [projection.surface_center(poses.transform_points(Ts[c].detach(), points.detach()),
-                                                     rays_net.detach(), ray_mask=cam.valid_mask()) for c in range(C)]
+                                                     rays_net.detach(), ray_mask=cam.valid_mask() if cand is None
+                                                     else cam.valid_mask() & cand.bool()) for c in range(C)]
             elif pred["template"] is not None and sched["window"] is not None:
                 centers = [self.window_center(pred["template"], depth, Ts[c]) for c in range(C)]
             rep, synths = synthesize(cam_net, points, Ts, centers, temperature)

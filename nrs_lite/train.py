@@ -141,6 +141,8 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     scale = tr.get("ray_lr_scale", 1.0)
     if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and scale > 0):
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
+    if not isinstance(cfg["model"].get("mask_candidates", True), bool):
+        raise ConfigError(f"model.mask_candidates: expected true or false, got {cfg['model']['mask_candidates']!r}")
     pitch_of = (cfg["schedules"].get("temperature") or {}).get("pitch_of")
     if pitch_of not in (None, "template", "surface"):
         raise ConfigError(f"schedules.temperature.pitch_of: expected null, 'template' or 'surface', got {pitch_of!r}")

@@ -203,14 +203,19 @@ def test_pinhole_rows_ignore_the_ray_surface_settings():
     cfg = train.load_config(None, {"model.camera_mode": "pinhole_dummy"}, fast=False)
     key = reproduce._hash_config(cfg)
     other = json.loads(json.dumps(cfg))
-    other["schedules"]["temperature"]["pitch_of"] = "surface"
+    flip_pitch = {"surface": "template", "template": "surface"}[cfg["schedules"]["temperature"]["pitch_of"]]
+    other["schedules"]["temperature"]["pitch_of"] = flip_pitch
     other["schedules"]["window"]["start"] = 21
     other["model"]["ray_residual"] = "grid"
+    other["model"]["mask_candidates"] = not cfg["model"]["mask_candidates"]
     assert reproduce._hash_config(other) == key
     other["model"]["max_depth"] = 50.0  # depth range: used by every mode
     assert reproduce._hash_config(other) != key
     ray = json.loads(json.dumps(cfg))
     ray["model"]["camera_mode"] = "nrs_dummy"
     changed = json.loads(json.dumps(ray))
-    changed["schedules"]["temperature"]["pitch_of"] = "surface"
+    changed["schedules"]["temperature"]["pitch_of"] = flip_pitch
+    assert reproduce._hash_config(changed) != reproduce._hash_config(ray)
+    changed = json.loads(json.dumps(ray))
+    changed["model"]["mask_candidates"] = not ray["model"]["mask_candidates"]
     assert reproduce._hash_config(changed) != reproduce._hash_config(ray)

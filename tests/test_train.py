@@ -534,3 +534,39 @@ def test_temperature_in_pitches_of_the_searched_surface(data, tmp_path, monkeypa
     with pytest.raises(ConfigError) as info:
         load_config(None, {"schedules.temperature.pitch_of": "pixels"}, fast=False)
     assert "pitch_of" in _one_line(info.value)
+
+
+def test_context_pixels_outside_the_data_mask_are_no_candidates(data, tmp_path, monkeypatch):
+    """model.mask_candidates (default true): eq. 10 searches only context pixels that see the world
+    (the data's valid.npy, here the fisheye's image circle); off, every pixel of the ray surface is a
+    candidate. With the mask, the projected points land inside the circle."""
+    import numpy as np
+
+    valid = torch.from_numpy(np.load(data / "train" / "valid.npy") > 0).reshape(1, 1, *SPEC["size"])
+    assert 0.05 < (~valid).float().mean() < 0.95  # the fisheye's circle leaves pixels out: the check can fail
+    real = projection.softmax_project
+    for on in (True, False):
+        masks, outside = [], []
+
+        def spy(p, r, t, *a, **k):
+            uv, ok = real(p, r, t, *a, **k)
+            B, H, W = r.shape[0], r.shape[-2], r.shape[-1]
+            m = k["ray_mask"].expand(B, 1, H, W)
+            masks.append(m)
+            u = uv[..., 0].round().long().clamp(0, W - 1)
+            v = uv[..., 1].round().long().clamp(0, H - 1)
+            hit = valid.expand(B, 1, H, W).reshape(B, -1).gather(1, (v * W + u).reshape(B, -1))
+            outside.append(float((~hit & ok.reshape(B, -1)).sum() / ok.sum().clamp_min(1)))
+            return uv, ok
+        monkeypatch.setattr(projection, "softmax_project", spy)
+        tr = Trainer(tiny(data, tmp_path / str(on), **{"train.steps": 1, "augment.flip": 0.0,
+                                                       "model.mask_candidates": on}))
+        tr.train()
+        assert masks
+        for m in masks:
+            assert torch.equal(m, valid.expand_as(m)) if on else bool(m.all())
+        if on:  # (rounding a mean of in-circle pixels can step just outside the digital circle)
+            assert max(outside) < 0.01, outside
+    with pytest.raises(ConfigError) as info:
+        load_config(None, {"model.mask_candidates": "yes"}, fast=False)
+    assert "mask_candidates" in _one_line(info.value)
