@@ -49,8 +49,9 @@ model:
                          # true matches lie > 5 px from it); surface = where the ray surface itself sees it
                          # (projection.surface_center: coarse full search + Gauss-Newton, sub-pixel at the true rays;
                          # experimental: no better in the joint runs measured so far, README "Learning the ray surface")
-  mask_candidates: true   # ray surfaces: context pixels outside the data's valid.npy (a fisheye's image circle, a
-                         # mirror mask) are no candidates of eq. 10 (before 2026-12-15 only the loss's target pixels were masked)
+  mask_candidates: true  # ray surfaces: context pixels outside the data's valid.npy (a fisheye's image circle, a
+                         # mirror mask) are no candidates of eq. 10 (before 2026-12-15 only the loss's target pixels were masked).
+                         # Measured: fisheye unchanged; catadioptric depth 0.41 vs 0.44 but snippet ATE 0.09 vs 0.077 (README)
 
 train:
   steps: 2000            # optimisation steps (schedules are fractions of this)
