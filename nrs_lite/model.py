@@ -74,6 +74,11 @@ def _pinhole_params(meta: dict | None, mode: str) -> dict:
     return {k: float(meta[k]) for k in ("fx", "fy", "cx", "cy")}
 
 
+def _candidates(cam, ray_mask: torch.Tensor | None) -> torch.Tensor:
+    """Candidate rays of eq. 10: the ray surface's valid ones, and of those only where ``ray_mask``."""
+    return cam.valid_mask() if ray_mask is None else cam.valid_mask() & ray_mask.bool()
+
+
 class NRSModel(nn.Module):
     """Networks + camera mode. ``config`` is the ``model`` section of a run config:
 
@@ -273,10 +278,9 @@ class NRSModel(nn.Module):
         """
         if not isinstance(cam, cameras.RaySurface):
             return cam.project(points)
-        cand = cam.valid_mask() if ray_mask is None else cam.valid_mask() & ray_mask.bool()
         return projection.softmax_project(points, cam.rays(), sched["temperature"], window=sched["window"],
                                           center=center if sched["window"] is not None else None,
-                                          ray_mask=cand, return_valid=True,
+                                          ray_mask=_candidates(cam, ray_mask), return_valid=True,
                                           coarse=bool(sched.get("coarse", False)))
 
     def forward(self, target: torch.Tensor, contexts: torch.Tensor, sched: dict,
@@ -355,8 +359,7 @@ class NRSModel(nn.Module):
             centers = [None] * C  # window centres (no gradient), shared by both projections
             if sched["window"] is not None and self.center_mode == "surface" and isinstance(cam, cameras.RaySurface):
                 centers = [projection.surface_center(poses.transform_points(Ts[c].detach(), points.detach()),
-                                                     rays_net.detach(), ray_mask=cam.valid_mask() if cand is None
-                                                     else cam.valid_mask() & cand.bool()) for c in range(C)]
+                                                     rays_net.detach(), ray_mask=_candidates(cam, cand)) for c in range(C)]
             elif pred["template"] is not None and sched["window"] is not None:
                 centers = [self.window_center(pred["template"], depth, Ts[c]) for c in range(C)]
             rep, synths = synthesize(cam_net, points, Ts, centers, temperature)

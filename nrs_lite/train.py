@@ -35,7 +35,7 @@ import torch
 import yaml
 
 from nrs_lite.model import CAMERA_MODES, RAY_MODES, ConfigError, NRSModel, flip_pose, flip_rays
-from nrs_lite.schedules import TrainingSchedules
+from nrs_lite.schedules import PITCH_OF, TrainingSchedules
 
 __all__ = ["ConfigError", "load_config", "Trainer", "load_checkpoint", "flip_batch", "main", "DEFAULT_CONFIG"]
 
@@ -141,11 +141,9 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     scale = tr.get("ray_lr_scale", 1.0)
     if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and scale > 0):
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
-    if not isinstance(cfg["model"].get("mask_candidates", True), bool):
-        raise ConfigError(f"model.mask_candidates: expected true or false, got {cfg['model']['mask_candidates']!r}")
     pitch_of = (cfg["schedules"].get("temperature") or {}).get("pitch_of")
-    if pitch_of not in (None, "template", "surface"):
-        raise ConfigError(f"schedules.temperature.pitch_of: expected null, 'template' or 'surface', got {pitch_of!r}")
+    if pitch_of is not None and pitch_of not in PITCH_OF:
+        raise ConfigError(f"schedules.temperature.pitch_of: expected null or one of {PITCH_OF}, got {pitch_of!r}")
     ray_kernel = cfg["schedules"].get("ray_temperature_pitches")
     if ray_kernel is not None and (isinstance(ray_kernel, bool)
                                    or not (isinstance(ray_kernel, (int, float)) and ray_kernel > 0)):

@@ -568,5 +568,5 @@ def test_context_pixels_outside_the_data_mask_are_no_candidates(data, tmp_path, 
         if on:  # (rounding a mean of in-circle pixels can step just outside the digital circle)
             assert max(outside) < 0.01, outside
     with pytest.raises(ConfigError) as info:
-        load_config(None, {"model.mask_candidates": "yes"}, fast=False)
+        Trainer(tiny(data, tmp_path / "bad", **{"model.mask_candidates": "yes"}))
     assert "mask_candidates" in _one_line(info.value)
