@@ -31,7 +31,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from nrs_lite import losses, metrics, poses, projection, warp
+from nrs_lite import cameras, losses, metrics, poses, projection, warp
 from nrs_lite.data import SequenceDataset
 from nrs_lite.model import NRSModel
 from nrs_lite.train import generate_synthetic
@@ -54,7 +54,7 @@ def surface(q0: torch.Tensor, grids) -> torch.Tensor:
     """Rays of the template + the sum of the upsampled residual grids (one grid: NRSModel with
     ``ray_residual: grid``; several: a pyramid of ever coarser cells)."""
     up = sum(F.interpolate(g, size=q0.shape[-2:], mode="bilinear", align_corners=True) for g in grids)
-    return F.normalize(q0 + up, dim=1)
+    return cameras.unit(q0 + up)
 
 
 def fit_grid(q0: torch.Tensor, grids, true: torch.Tensor, mask: torch.Tensor, iters: int = 1500) -> None:

@@ -351,7 +351,11 @@ class _GatherWindow(_Window):
         y = self.cy + self.ar[c[0]:c[1]].view(1, -1, 1, 1, 1)
         inside = (x >= 0) & (x < self.W) & (y >= 0) & (y < self.H)
         idx = (self.base + y.clamp(0, self.H - 1) * self.W + x.clamp(0, self.W - 1)).reshape(-1)
-        cand = self.q_planar.index_select(1, idx).view(5, *inside.shape)
+        # one 1-D gather per channel: ~2x faster on CPU than index_select along dim 1 of (5, N)
+        cand = self.q_planar.new_empty((5, idx.numel()))
+        for ch in range(5):
+            torch.index_select(self.q_planar[ch], 0, idx, out=cand[ch])
+        cand = cand.view(5, *inside.shape)
         self._last = (c, idx, inside, cand)
         return idx, inside, cand
 
@@ -368,7 +372,9 @@ class _GatherWindow(_Window):
 
     def add_grad_q(self, acc, g, r4, c):
         idx, _, _ = self._gather(c)
-        contrib = r4.permute(1, 0, 2, 3)[:, :, None, None] * g[None]  # (4,B,rows,k,H,W)
+        # (4,B,rows,k,H,W); a contiguous (4,B,H,W) factor keeps the product contiguous, so the
+        # reshape below is a view (a permuted one made it copy the whole chunk)
+        contrib = r4.transpose(0, 1).contiguous()[:, :, None, None] * g[None]
         acc.index_add_(1, idx, contrib.reshape(4, -1))
 
     def finish_grad_q(self, acc):
