@@ -44,6 +44,8 @@ model:
                          # (experimental: on the fast fisheye table it moved the rays 37 -> 29-33 deg from the
                          # truth but pose then failed, abs rel 0.90-1.07 vs the decoder's 0.43)
   ray_grid_cell: 8       # grid cell in pixels (ray_residual: grid)
+  ray_grid_symmetry: null  # ray_residual: grid, experimental: vertical = the residual of row v is that of row H-1-v
+                         # with y negated (a camera symmetric about its horizontal centre line); null = none
   window_center: null    # where the k x k association windows sit (ray surfaces): null = template, where the
                          # template camera sees each point (NRSModel.window_center; 14-17% of the fisheye drive's
                          # true matches lie > 5 px from it); surface = where the ray surface itself sees it

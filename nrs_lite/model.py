@@ -84,7 +84,9 @@ class NRSModel(nn.Module):
 
     ``camera_mode``, ``height``, ``width``, ``min_depth``, ``max_depth``, ``num_scales``,
     ``pretrained``, ``ray_residual`` (``decoder``: the paper's per-frame tanh residual; ``grid``: one
-    learned residual grid of ``ray_grid_cell`` pixels for the camera), ``mask_candidates`` (ray
+    learned residual grid of ``ray_grid_cell`` pixels for the camera), ``ray_grid_symmetry`` (grid
+    only, experimental: ``vertical`` ties each row's residual to its mirror row's, a camera symmetric
+    about its horizontal centre line), ``mask_candidates`` (ray
     surfaces: the loss's ``target_mask`` also limits which context pixels eq. 10 may associate a
     point with, default True), and, filled in from the data
     by the trainer, ``camera`` (the meta.json camera dict or None). ``true_rays``/``true_valid``
@@ -122,6 +124,9 @@ class NRSModel(nn.Module):
                 raise ConfigError(f"model.ray_grid_cell: expected a divisor of {H}x{W}, got {cell!r}")
             # one residual for the camera (not per frame): a zero (H/cell, W/cell, 3) grid, bilinearly upsampled
             self.ray_grid = nn.Parameter(torch.zeros(1, 3, H // cell, W // cell))
+        self.grid_symmetry = self.config.get("ray_grid_symmetry")
+        if self.grid_symmetry not in (None, "vertical"):
+            raise ConfigError(f"model.ray_grid_symmetry: expected null or 'vertical', got {self.grid_symmetry!r}")
         self.depth_net = DepthRayNet(
             min_depth=float(self.config.get("min_depth", 0.1)), max_depth=float(self.config.get("max_depth", 100.0)),
             num_scales=int(self.config.get("num_scales", 1)), ray_surface=learned and residual == "decoder",
@@ -215,6 +220,8 @@ class NRSModel(nn.Module):
         q0 = self.template.to(dtype).expand(B, 3, H, W)
         if self.ray_grid is not None:  # the camera's own residual: the flipped image sees the flipped surface
             r = F.interpolate(self.ray_grid.to(dtype), size=(H, W), mode="bilinear", align_corners=True)
+            if self.grid_symmetry == "vertical":  # the residual of row v is that of row H-1-v with y negated
+                r = 0.5 * (r + r.flip(-2) * r.new_tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1))
             q = cameras.unit(q0[:1] + self.lambda_r.to(dtype) * r).expand(B, 3, H, W)
             return cameras.RaySurface(torch.where(flipped.view(B, 1, 1, 1), flip_rays(q), q))
         if self.mode != "nrs_dummy":

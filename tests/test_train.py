@@ -354,6 +354,27 @@ def test_grid_residual_is_one_surface_for_the_camera_and_follows_flips():
         NRSModel(dict(cfg, ray_residual="mlp"))
     assert "mlp" in _one_line(info.value)
 
+def test_vertically_symmetric_grid_mirrors_rows_about_the_centre_line():
+    # a known pinhole with cy = (H-1)/2 is itself mirror-symmetric: with the tied residual the rays
+    # of row v are those of row H-1-v with y negated, whatever the grid holds
+    cam = {"model": "pinhole", "fx": 30.0, "fy": 30.0, "cx": 31.5, "cy": 15.5}
+    cfg = {"camera_mode": "nrs_known", "height": 32, "width": 64, "camera": cam, "ray_residual": "grid",
+           "ray_grid_cell": 8, "ray_grid_symmetry": "vertical"}
+    model = NRSModel(cfg)
+    with torch.no_grad():
+        model.ray_grid.normal_(0.0, 0.3)
+    q = model.predict(torch.rand(1, 3, 32, 64))["rays"]
+    mirrored = q.flip(-2) * torch.tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1)
+    torch.testing.assert_close(q, mirrored)
+    free = NRSModel(dict(cfg, ray_grid_symmetry=None))
+    free.load_state_dict(model.state_dict())
+    p = free.predict(torch.rand(1, 3, 32, 64))["rays"]
+    assert (p - p.flip(-2) * torch.tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1)).abs().max() > 0.05  # untied: not
+    with pytest.raises(ConfigError) as info:
+        NRSModel(dict(cfg, ray_grid_symmetry="radial"))
+    assert "ray_grid_symmetry" in _one_line(info.value)
+
+
 
 def test_known_mode_needs_intrinsics():
     with pytest.raises(ConfigError) as info:
