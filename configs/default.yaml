@@ -61,7 +61,8 @@ train:
   lr: 2.0e-4             # Adam learning rate (the paper: 2e-4)
   betas: [0.9, 0.999]    # Adam betas (the paper)
   ray_lr_scale: 1.0      # learning rate of the ray-surface decoder (or grid) = lr * this (CPU runs are ~100x shorter
-                         # than the paper's; 10 and 50 saturated the decoder's tanh and collapsed the rays)
+                         # than the paper's; 10 and 50 saturated the decoder's tanh and collapsed the rays: with the
+                         # surface-pitch kernel, 10 on the full fisheye drive took them from 38 to 73 deg off by step 440)
   ssim_alpha: 0.85       # alpha of eq. 5
   smooth_weight: 0.001   # lambda_d of eq. 4
   automask: true         # monodepth2 auto-masking of static pixels
