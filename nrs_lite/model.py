@@ -127,6 +127,8 @@ class NRSModel(nn.Module):
         self.grid_symmetry = self.config.get("ray_grid_symmetry")
         if self.grid_symmetry not in (None, "vertical"):
             raise ConfigError(f"model.ray_grid_symmetry: expected null or 'vertical', got {self.grid_symmetry!r}")
+        if self.grid_symmetry and learned and residual != "grid":
+            raise ConfigError(f"model.ray_grid_symmetry: {self.grid_symmetry!r} needs model.ray_residual: grid, got {residual!r}")
         self.depth_net = DepthRayNet(
             min_depth=float(self.config.get("min_depth", 0.1)), max_depth=float(self.config.get("max_depth", 100.0)),
             num_scales=int(self.config.get("num_scales", 1)), ray_surface=learned and residual == "decoder",

@@ -351,7 +351,7 @@ class _GatherWindow(_Window):
         y = self.cy + self.ar[c[0]:c[1]].view(1, -1, 1, 1, 1)
         inside = (x >= 0) & (x < self.W) & (y >= 0) & (y < self.H)
         idx = (self.base + y.clamp(0, self.H - 1) * self.W + x.clamp(0, self.W - 1)).reshape(-1)
-        # one 1-D gather per channel: ~2x faster on CPU than index_select along dim 1 of (5, N)
+        # one 1-D gather per channel: several times faster on CPU than index_select along dim 1 of (5, N)
         cand = self.q_planar.new_empty((5, idx.numel()))
         for ch in range(5):
             torch.index_select(self.q_planar[ch], 0, idx, out=cand[ch])

@@ -354,6 +354,7 @@ def test_grid_residual_is_one_surface_for_the_camera_and_follows_flips():
         NRSModel(dict(cfg, ray_residual="mlp"))
     assert "mlp" in _one_line(info.value)
 
+
 def test_vertically_symmetric_grid_mirrors_rows_about_the_centre_line():
     # a known pinhole with cy = (H-1)/2 is itself mirror-symmetric: with the tied residual the rays
     # of row v are those of row H-1-v with y negated, whatever the grid holds
@@ -373,6 +374,9 @@ def test_vertically_symmetric_grid_mirrors_rows_about_the_centre_line():
     with pytest.raises(ConfigError) as info:
         NRSModel(dict(cfg, ray_grid_symmetry="radial"))
     assert "ray_grid_symmetry" in _one_line(info.value)
+    with pytest.raises(ConfigError) as info:  # the per-frame decoder has no grid to tie
+        NRSModel(dict(cfg, ray_residual="decoder"))
+    assert "ray_residual: grid" in _one_line(info.value)
 
 
 
