@@ -379,7 +379,6 @@ def test_vertically_symmetric_grid_mirrors_rows_about_the_centre_line():
     assert "ray_residual: grid" in _one_line(info.value)
 
 
-
 def test_known_mode_needs_intrinsics():
     with pytest.raises(ConfigError) as info:
         NRSModel({"camera_mode": "nrs_known", "height": 32, "width": 64, "camera": {"model": "ray_field"}})
