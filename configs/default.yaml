@@ -42,8 +42,11 @@ model:
   ray_residual: decoder  # nrs_known / nrs_dummy: decoder = per-frame tanh residual from the ray decoder (the paper);
                          # grid = one residual for the camera, a (H/cell x W/cell) grid upsampled bilinearly
                          # (experimental: on the fast fisheye table it moved the rays 37 -> 29-33 deg from the
-                         # truth but pose then failed, abs rel 0.90-1.07 vs the decoder's 0.43)
+                         # truth but pose then failed, abs rel 0.90-1.07 vs the decoder's 0.43);
+                         # radial = one learned radially symmetric central camera (model.RadialRays: centre, pixel
+                         # aspect, polar angle theta(rho) on knots; experimental, README "Learning the ray surface")
   ray_grid_cell: 8       # grid cell in pixels (ray_residual: grid)
+  ray_radial_knots: 16   # knots of the polar-angle profile theta(rho) (ray_residual: radial)
   ray_grid_symmetry: null  # ray_residual: grid, experimental: vertical = the residual of row v is that of row H-1-v
                          # with y negated (a camera symmetric about its horizontal centre line); null = none
   window_center: null    # where the k x k association windows sit (ray surfaces): null = template, where the

@@ -36,7 +36,7 @@ import torch.nn.functional as F
 from nrs_lite import cameras, losses, projection
 from nrs_lite.networks import DepthRayNet, PoseNet
 
-__all__ = ["CAMERA_MODES", "RAY_MODES", "ConfigError", "NRSModel", "flip_rays", "flip_pose"]
+__all__ = ["CAMERA_MODES", "RAY_MODES", "ConfigError", "NRSModel", "RadialRays", "flip_rays", "flip_pose"]
 
 CAMERA_MODES = ("pinhole_known", "pinhole_dummy", "pinhole_learned", "template_known",
                 "nrs_known", "nrs_dummy", "oracle")
@@ -79,12 +79,65 @@ def _candidates(cam, ray_mask: torch.Tensor | None) -> torch.Tensor:
     return cam.valid_mask() if ray_mask is None else cam.valid_mask() & ray_mask.bool()
 
 
+class RadialRays(nn.Module):
+    """A learned central camera symmetric about its optical axis (``model.ray_residual: radial``).
+
+    Experimental, not the paper's recipe: instead of a free per-pixel residual the ray surface is
+    restricted to the radially symmetric central cameras (pinhole, Kannala-Brandt fisheye, the
+    unified/omnidirectional models, a central catadioptric mirror), whose rays depend on one
+    function of one variable. With the template pinhole's (fx, fy, cx, cy) as the start,
+
+        x = (u - cx') / fx,   y = (v - cy') / (fy e^a),   rho = |(x, y)|
+        theta(rho) = atan(rho) + delta(rho),   Q = (sin theta x / rho, sin theta y / rho, cos theta)
+
+    learns the centre offset (cx' - cx, cy' - cy) in pixels, the log pixel aspect ``a`` and the
+    polar-angle residual ``delta``, piecewise linear on ``knots`` knots over [0, rho_max] (delta(0)
+    = 0, constant beyond rho_max, which is 1.25x the template's corner). All start at zero, i.e.
+    at the template (eq. 2). Every pixel at the same radius shares its parameters, so the image's
+    well-observed parts set the rays of the ill-observed ones (the near road of a driving camera).
+    :meth:`forward` gives the rays (1,3,H,W); the model blends them in as the residual
+    ``Q_r = Q - Q0`` of sec. 4.3.
+    """
+
+    def __init__(self, fx: float, fy: float, cx: float, cy: float, height: int, width: int, knots: int = 16):
+        super().__init__()
+        if isinstance(knots, bool) or not isinstance(knots, int) or knots < 2:
+            raise ConfigError(f"model.ray_radial_knots: expected an int >= 2, got {knots!r}")
+        self.fx, self.fy, self.cx, self.cy = float(fx), float(fy), float(cx), float(cy)
+        self.register_buffer("grid", cameras.pixel_grid(height, width, torch.float32, None)[0])  # (H,W,2)
+        corner = max(abs(self.cx), abs(width - 1 - self.cx)) / self.fx, max(abs(self.cy), abs(height - 1 - self.cy)) / self.fy
+        self.rho_max = 1.25 * float(torch.tensor(corner).norm())
+        self.center = nn.Parameter(torch.zeros(2))
+        self.log_aspect = nn.Parameter(torch.zeros(()))
+        self.delta = nn.Parameter(torch.zeros(knots - 1))  # knots 1..K-1; delta(0) = 0
+
+    def profile(self, rho: torch.Tensor) -> torch.Tensor:
+        """theta(rho) = atan(rho) + delta(rho), delta piecewise linear on the knots (clamped)."""
+        K = self.delta.numel() + 1
+        t = (rho / self.rho_max).clamp(0, 1) * (K - 1)
+        i = t.detach().floor().clamp(max=K - 2).long()
+        w = t - i
+        d = torch.cat([self.delta.new_zeros(1), self.delta.to(rho.dtype)])
+        return torch.atan(rho) + (1 - w) * d[i] + w * d[i + 1]
+
+    def forward(self, dtype=torch.float32) -> torch.Tensor:
+        g = self.grid.to(dtype)
+        c = self.center.to(dtype)
+        x = (g[..., 0] - self.cx - c[0]) / self.fx
+        y = (g[..., 1] - self.cy - c[1]) / (self.fy * self.log_aspect.to(dtype).exp())
+        rho = (x * x + y * y + 1e-12).sqrt()  # > 0: no 0/0 at the centre pixel
+        theta = self.profile(rho)
+        s = theta.sin() / rho
+        return torch.stack([s * x, s * y, theta.cos()])[None]
+
+
 class NRSModel(nn.Module):
     """Networks + camera mode. ``config`` is the ``model`` section of a run config:
 
     ``camera_mode``, ``height``, ``width``, ``min_depth``, ``max_depth``, ``num_scales``,
     ``pretrained``, ``ray_residual`` (``decoder``: the paper's per-frame tanh residual; ``grid``: one
-    learned residual grid of ``ray_grid_cell`` pixels for the camera), ``ray_grid_symmetry`` (grid
+    learned residual grid of ``ray_grid_cell`` pixels for the camera; ``radial``: a learned radially
+    symmetric central camera, :class:`RadialRays` with ``ray_radial_knots`` knots), ``ray_grid_symmetry`` (grid
     only, experimental: ``vertical`` ties each row's residual to its mirror row's, a camera symmetric
     about its horizontal centre line), ``mask_candidates`` (ray
     surfaces: the loss's ``target_mask`` also limits which context pixels eq. 10 may associate a
@@ -108,8 +161,8 @@ class NRSModel(nn.Module):
         self.height, self.width = H, W
         meta = self.config.get("camera")
         residual = self.config.get("ray_residual", "decoder")
-        if residual not in ("decoder", "grid"):
-            raise ConfigError(f"model.ray_residual: expected 'decoder' or 'grid', got {residual!r}")
+        if residual not in ("decoder", "grid", "radial"):
+            raise ConfigError(f"model.ray_residual: expected 'decoder', 'grid' or 'radial', got {residual!r}")
         self.center_mode = self.config.get("window_center") or "template"
         self.mask_candidates = self.config.get("mask_candidates", True)
         if not isinstance(self.mask_candidates, bool):
@@ -124,6 +177,11 @@ class NRSModel(nn.Module):
                 raise ConfigError(f"model.ray_grid_cell: expected a divisor of {H}x{W}, got {cell!r}")
             # one residual for the camera (not per frame): a zero (H/cell, W/cell, 3) grid, bilinearly upsampled
             self.ray_grid = nn.Parameter(torch.zeros(1, 3, H // cell, W // cell))
+        self.ray_radial = None
+        if learned and residual == "radial":
+            k = _pinhole_params(meta, mode) if mode == "nrs_known" else {"fx": W / 2, "fy": H / 2, "cx": W / 2, "cy": H / 2}
+            self.ray_radial = RadialRays(k["fx"], k["fy"], k["cx"], k["cy"], H, W,
+                                         knots=self.config.get("ray_radial_knots", 16))
         self.grid_symmetry = self.config.get("ray_grid_symmetry")
         if self.grid_symmetry not in (None, "vertical"):
             raise ConfigError(f"model.ray_grid_symmetry: expected null or 'vertical', got {self.grid_symmetry!r}")
@@ -226,6 +284,9 @@ class NRSModel(nn.Module):
                 r = 0.5 * (r + r.flip(-2) * r.new_tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1))
             q = cameras.unit(q0[:1] + self.lambda_r.to(dtype) * r).expand(B, 3, H, W)
             return cameras.RaySurface(torch.where(flipped.view(B, 1, 1, 1), flip_rays(q), q))
+        if self.ray_radial is not None:  # Q_r = radial camera - template, blended in by lambda_r
+            q = cameras.unit(q0[:1] + self.lambda_r.to(dtype) * (self.ray_radial(dtype) - q0[:1])).expand(B, 3, H, W)
+            return cameras.RaySurface(torch.where(flipped.view(B, 1, 1, 1), flip_rays(q), q))
         if self.mode != "nrs_dummy":
             q0 = torch.where(flipped.view(B, 1, 1, 1), flip_rays(q0), q0)
         if out["ray_residual"] is None:
@@ -236,7 +297,7 @@ class NRSModel(nn.Module):
     @property
     def learns_rays(self) -> bool:
         """True when the ray surface has learned parameters (nrs_known / nrs_dummy)."""
-        return self.ray_grid is not None or self.depth_net.ray_decoder is not None
+        return self.ray_grid is not None or self.ray_radial is not None or self.depth_net.ray_decoder is not None
 
     def predict(self, image: torch.Tensor, flipped: torch.Tensor | None = None) -> dict:
         """Depth and rays for target images (B,3,H,W) in [0,1].

@@ -383,13 +383,14 @@ class Trainer:
 
     # -- setup ---------------------------------------------------------------------------------
     def param_groups(self) -> list[dict]:
-        """Adam parameter groups: the ray-surface decoder (or the ``ray_residual: grid``) at
+        """Adam parameter groups: the ray-surface decoder (or the ``ray_residual`` grid / radial camera) at
         ``train.lr * train.ray_lr_scale``, the rest at ``train.lr``. An experiment knob: the paper ramps
         the residual in over 10 epochs (tens of thousands of steps), a CPU run has ~1k; measured on the
         fast fisheye table, 10x and 50x saturated the tanh head and collapsed the rays (README)."""
         tr = self.cfg["train"]
         lr, scale = float(tr["lr"]), float(tr.get("ray_lr_scale", 1.0))
         ray = self.model.depth_net.ray_decoder
+        ray = ray if ray is not None else self.model.ray_radial
         ray = list(ray.parameters()) if ray is not None else [self.model.ray_grid] if self.model.ray_grid is not None else []
         ray_ids = {id(p) for p in ray}
         rest = [p for p in self.model.parameters() if id(p) not in ray_ids]

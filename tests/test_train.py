@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -331,6 +333,14 @@ def test_ray_decoder_has_its_own_learning_rate(data, tmp_path):
     assert "ray_lr_scale" in _one_line(info.value)
 
 
+def test_radial_camera_learns_at_the_ray_learning_rate(data, tmp_path):
+    trainer = Trainer(tiny(data, tmp_path / "radial", **{"train.ray_lr_scale": 50.0, "model.ray_residual": "radial"}))
+    groups = {g["name"]: g for g in trainer.optimizer.param_groups}
+    assert groups["ray_decoder"]["lr"] == pytest.approx(50.0 * groups["networks"]["lr"])
+    assert {id(p) for p in groups["ray_decoder"]["params"]} == {id(p) for p in trainer.model.ray_radial.parameters()}
+    assert sum(len(g["params"]) for g in trainer.optimizer.param_groups) == len(list(trainer.model.parameters()))
+
+
 def test_grid_residual_is_one_surface_for_the_camera_and_follows_flips():
     cfg = {"camera_mode": "nrs_dummy", "height": 32, "width": 64, "ray_residual": "grid", "ray_grid_cell": 8}
     model = NRSModel(cfg)
@@ -353,6 +363,57 @@ def test_grid_residual_is_one_surface_for_the_camera_and_follows_flips():
     with pytest.raises(ConfigError) as info:
         NRSModel(dict(cfg, ray_residual="mlp"))
     assert "mlp" in _one_line(info.value)
+
+
+def test_radial_rays_start_at_the_template_and_can_be_a_cv2_fisheye():
+    # the learned radial camera starts at the dummy template and can represent an independent
+    # camera: rays of a cv2.fisheye (Kannala-Brandt) model with its own centre and pixel aspect
+    H, W = 32, 64
+    model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial",
+                      "ray_radial_knots": 12})
+    assert model.depth_net.ray_decoder is None and model.ray_grid is None and model.learns_rays
+    images = torch.rand(2, 3, H, W)
+    torch.testing.assert_close(model.predict(images)["rays"], model.template.expand(2, 3, H, W))
+    K = np.array([[34.0, 0, 30.7], [0, 37.0, 16.2], [0, 0, 1]])  # every pixel within 90 deg of the axis
+    D = np.array([0.05, -0.01, 0.002, 0.0])
+    v, u = np.mgrid[0:H, 0:W]
+    uv = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
+    xy = cv2.fisheye.undistortPoints(uv[None], K, D, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15))[0]
+    truth = torch.nn.functional.normalize(torch.from_numpy(np.concatenate([xy, np.ones((len(uv), 1))], 1)), dim=1)
+    truth = truth.T.reshape(1, 3, H, W).float()
+    def angle(q):
+        return torch.rad2deg(torch.atan2(torch.linalg.cross(q, truth, dim=1).norm(dim=1), (q * truth).sum(1)))
+
+    assert angle(model.template).median() > 10  # the template is far from this camera
+    radial = model.ray_radial
+    opt = torch.optim.Adam(radial.parameters(), lr=0.02)
+    for _ in range(400):
+        loss = (1 - (radial() * truth).sum(1)).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    err = angle(model.predict(images)["rays"][:1].detach())
+    assert err.median() < 0.05 and err.max() < 0.2, (err.median(), err.max())
+    torch.testing.assert_close(radial.center.detach(), torch.tensor([30.7 - W / 2, 16.2 - H / 2]), atol=0.02, rtol=0)
+    q = model.predict(images, flipped=torch.tensor([False, True]))["rays"]
+    torch.testing.assert_close(q[1:], flip_rays(q[:1]))  # the flipped image sees the mirrored camera
+    with pytest.raises(ConfigError) as info:
+        NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial", "ray_radial_knots": 1})
+    assert "ray_radial_knots" in _one_line(info.value)
+
+
+def test_radial_rays_gradients_match_finite_differences_in_float64():
+    radial = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 32, "ray_residual": "radial",
+                       "ray_radial_knots": 5}).ray_radial.double()
+    torch.manual_seed(0)
+    names = ("center", "log_aspect", "delta")
+    args = tuple((getattr(radial, n).detach() + 0.1 * torch.randn_like(getattr(radial, n))).requires_grad_(True)
+                 for n in names)
+
+    def rays(*params):
+        return torch.func.functional_call(radial, dict(zip(names, params)), (torch.float64,))
+
+    assert torch.autograd.gradcheck(rays, args)
 
 
 def test_vertically_symmetric_grid_mirrors_rows_about_the_centre_line():
