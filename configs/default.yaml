@@ -66,6 +66,8 @@ train:
   ray_lr_scale: 1.0      # learning rate of the ray-surface decoder (or grid) = lr * this (CPU runs are ~100x shorter
                          # than the paper's; 10 and 50 saturated the decoder's tanh and collapsed the rays: with the
                          # surface-pitch kernel, 10 on the full fisheye drive took them from 38 to 73 deg off by step 440)
+  lr_decay_at: null      # fraction of training after which every learning rate is x lr_decay_factor (monodepth2:
+  lr_decay_factor: 0.1   # x0.1 at 15 of 20 epochs = 0.75); null = constant (the paper)
   ssim_alpha: 0.85       # alpha of eq. 5
   smooth_weight: 0.001   # lambda_d of eq. 4
   automask: true         # monodepth2 auto-masking of static pixels

@@ -141,6 +141,11 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     scale = tr.get("ray_lr_scale", 1.0)
     if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and scale > 0):
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
+    decay, factor = tr.get("lr_decay_at"), tr.get("lr_decay_factor", 0.1)
+    if decay is not None and (isinstance(decay, bool) or not (isinstance(decay, (int, float)) and 0 <= decay <= 1)):
+        raise ConfigError(f"train.lr_decay_at: expected null or a fraction of training in [0, 1], got {decay!r}")
+    if isinstance(factor, bool) or not (isinstance(factor, (int, float)) and factor > 0):
+        raise ConfigError(f"train.lr_decay_factor: expected a positive number, got {factor!r}")
     pitch_of = (cfg["schedules"].get("temperature") or {}).get("pitch_of")
     if pitch_of is not None and pitch_of not in PITCH_OF:
         raise ConfigError(f"schedules.temperature.pitch_of: expected null or one of {PITCH_OF}, got {pitch_of!r}")
@@ -358,6 +363,7 @@ class Trainer:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
         self.optimizer = torch.optim.Adam(self.param_groups(), lr=float(tr["lr"]), betas=tuple(tr["betas"]))
+        self._base_lrs = [g["lr"] for g in self.optimizer.param_groups]
         pitch = None
         if self.model.mode in RAY_MODES or (self.model.mode == "oracle" and self.model.analytic is None):
             from nrs_lite import projection
@@ -488,6 +494,10 @@ class Trainer:
                        automask=bool(tr["automask"]))
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()
+        decay = tr.get("lr_decay_at")  # monodepth2's step schedule: every lr x lr_decay_factor from then on
+        factor = float(tr.get("lr_decay_factor", 0.1)) if decay is not None and self.step >= decay * int(tr["steps"]) else 1.0
+        for group, base in zip(self.optimizer.param_groups, self._base_lrs):
+            group["lr"] = base * factor
         self.optimizer.step()
         loss = out["loss"].detach()
         if self.distributed:  # log the mean over ranks

@@ -333,6 +333,20 @@ def test_ray_decoder_has_its_own_learning_rate(data, tmp_path):
     assert "ray_lr_scale" in _one_line(info.value)
 
 
+def test_step_decay_scales_every_learning_rate_from_its_fraction_on(data, tmp_path):
+    over = {"train.lr_decay_at": 0.6, "train.lr_decay_factor": 0.1, "train.ray_lr_scale": 10.0}
+    trainer = Trainer(tiny(data, tmp_path / "decay", **over))
+    trainer.train()
+    lrs = [float(r["lr"]) for r in read_log(tmp_path / "decay")]
+    assert lrs == pytest.approx([2e-4] * 3 + [2e-5] * 2)  # steps 1-3 before 0.6 x 5, steps 4-5 after
+    groups = {g["name"]: g["lr"] for g in trainer.optimizer.param_groups}
+    assert groups["ray_decoder"] == pytest.approx(10 * 2e-5)
+    for bad in ({"train.lr_decay_at": 1.5}, {"train.lr_decay_at": 0.5, "train.lr_decay_factor": 0}):
+        with pytest.raises(ConfigError) as info:
+            Trainer(tiny(data, tmp_path / "bad", **bad))
+        assert "lr_decay" in _one_line(info.value)
+
+
 def test_radial_camera_learns_at_the_ray_learning_rate(data, tmp_path):
     trainer = Trainer(tiny(data, tmp_path / "radial", **{"train.ray_lr_scale": 50.0, "model.ray_residual": "radial"}))
     groups = {g["name"]: g for g in trainer.optimizer.param_groups}
