@@ -47,6 +47,7 @@ model:
                          # aspect, polar angle theta(rho) on knots; experimental, README "Learning the ray surface")
   ray_grid_cell: 8       # grid cell in pixels (ray_residual: grid)
   ray_radial_knots: 16   # knots of the polar-angle profile theta(rho) (ray_residual: radial)
+  ray_radial_center: learned  # ray_residual: radial: learned = the centre is learned too; template = held at the template's
   ray_grid_symmetry: null  # ray_residual: grid, experimental: vertical = the residual of row v is that of row H-1-v
                          # with y negated (a camera symmetric about its horizontal centre line); null = none
   window_center: null    # where the k x k association windows sit (ray surfaces): null = template, where the

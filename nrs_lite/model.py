@@ -90,7 +90,9 @@ class RadialRays(nn.Module):
         x = (u - cx') / fx,   y = (v - cy') / (fy e^a),   rho = |(x, y)|
         theta(rho) = atan(rho) + delta(rho),   Q = (sin theta x / rho, sin theta y / rho, cos theta)
 
-    learns the centre offset (cx' - cx, cy' - cy) in pixels, the log pixel aspect ``a`` and the
+    learns the centre offset (cx' - cx, cy' - cy) in pixels (``center="template"`` holds it at zero:
+    near the axis a shifted centre is a tilted camera, a rotation the poses can absorb, so
+    the learned centre can drift), the log pixel aspect ``a`` and the
     polar-angle residual ``delta``, piecewise linear on ``knots`` knots over [0, rho_max] (delta(0)
     = 0, constant beyond rho_max, which is 1.25x the template's corner). All start at zero, i.e.
     at the template (eq. 2). Every pixel at the same radius shares its parameters, so the image's
@@ -99,15 +101,21 @@ class RadialRays(nn.Module):
     ``Q_r = Q - Q0`` of sec. 4.3.
     """
 
-    def __init__(self, fx: float, fy: float, cx: float, cy: float, height: int, width: int, knots: int = 16):
+    def __init__(self, fx: float, fy: float, cx: float, cy: float, height: int, width: int, knots: int = 16,
+                 center: str = "learned"):
         super().__init__()
         if isinstance(knots, bool) or not isinstance(knots, int) or knots < 2:
             raise ConfigError(f"model.ray_radial_knots: expected an int >= 2, got {knots!r}")
+        if center not in ("learned", "template"):
+            raise ConfigError(f"model.ray_radial_center: expected 'learned' or 'template', got {center!r}")
         self.fx, self.fy, self.cx, self.cy = float(fx), float(fy), float(cx), float(cy)
         self.register_buffer("grid", cameras.pixel_grid(height, width, torch.float32, None)[0])  # (H,W,2)
         corner = max(abs(self.cx), abs(width - 1 - self.cx)) / self.fx, max(abs(self.cy), abs(height - 1 - self.cy)) / self.fy
         self.rho_max = 1.25 * float(torch.tensor(corner).norm())
-        self.center = nn.Parameter(torch.zeros(2))
+        if center == "learned":
+            self.center = nn.Parameter(torch.zeros(2))
+        else:  # held at the template's: a shifted centre is close to a tilted camera, which the poses absorb
+            self.register_buffer("center", torch.zeros(2))
         self.log_aspect = nn.Parameter(torch.zeros(()))
         self.delta = nn.Parameter(torch.zeros(knots - 1))  # knots 1..K-1; delta(0) = 0
 
@@ -181,7 +189,8 @@ class NRSModel(nn.Module):
         if learned and residual == "radial":
             k = _pinhole_params(meta, mode) if mode == "nrs_known" else {"fx": W / 2, "fy": H / 2, "cx": W / 2, "cy": H / 2}
             self.ray_radial = RadialRays(k["fx"], k["fy"], k["cx"], k["cy"], H, W,
-                                         knots=self.config.get("ray_radial_knots", 16))
+                                         knots=self.config.get("ray_radial_knots", 16),
+                                         center=self.config.get("ray_radial_center") or "learned")
         self.grid_symmetry = self.config.get("ray_grid_symmetry")
         if self.grid_symmetry not in (None, "vertical"):
             raise ConfigError(f"model.ray_grid_symmetry: expected null or 'vertical', got {self.grid_symmetry!r}")

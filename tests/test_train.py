@@ -414,6 +414,12 @@ def test_radial_rays_start_at_the_template_and_can_be_a_cv2_fisheye():
     with pytest.raises(ConfigError) as info:
         NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial", "ray_radial_knots": 1})
     assert "ray_radial_knots" in _one_line(info.value)
+    held = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial",
+                     "ray_radial_center": "template"}).ray_radial
+    assert "center" not in dict(held.named_parameters()) and len(list(held.parameters())) == 2
+    with pytest.raises(ConfigError) as info:
+        NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial", "ray_radial_center": "x"})
+    assert "ray_radial_center" in _one_line(info.value)
 
 
 def test_radial_rays_gradients_match_finite_differences_in_float64():
