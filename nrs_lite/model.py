@@ -92,11 +92,15 @@ class RadialRays(nn.Module):
 
     learns the centre offset (cx' - cx, cy' - cy) in pixels (``center="template"`` holds it at zero:
     near the axis a shifted centre is a tilted camera, a rotation the poses can absorb, so
-    the learned centre can drift), the log pixel aspect ``a`` and the
-    polar-angle residual ``delta``, piecewise linear on ``knots`` knots over [0, rho_max] (delta(0)
-    = 0, constant beyond rho_max, which is 1.25x the template's corner). All start at zero, i.e.
-    at the template (eq. 2). Every pixel at the same radius shares its parameters, so the image's
-    well-observed parts set the rays of the ill-observed ones (the near road of a driving camera).
+    the learned centre can drift), the log pixel aspect ``a`` and the polar-angle residual
+    ``delta``, piecewise linear on ``knots`` knots rho_k over [0, rho_max] (constant beyond rho_max,
+    1.25x the template's corner). The profile cannot fold: between knots theta grows by
+    ``(atan(rho_k) - atan(rho_k-1)) exp(w_k)``, the template's growth stretched by the learned
+    ``log_stretch`` w_k, so theta(rho) increases with rho as a camera's polar angle must (knots
+    next to the image circle's edge see few pixels; a free residual there folded the rays of the
+    image's bottom rows). All start at zero, i.e. at the template (eq. 2). Every pixel at the same
+    radius shares its parameters, so the image's well-observed parts set the rays of the
+    ill-observed ones (the near road of a driving camera).
     :meth:`forward` gives the rays (1,3,H,W); the model blends them in as the residual
     ``Q_r = Q - Q0`` of sec. 4.3.
     """
@@ -117,15 +121,19 @@ class RadialRays(nn.Module):
         else:  # held at the template's: a shifted centre is close to a tilted camera, which the poses absorb
             self.register_buffer("center", torch.zeros(2))
         self.log_aspect = nn.Parameter(torch.zeros(()))
-        self.delta = nn.Parameter(torch.zeros(knots - 1))  # knots 1..K-1; delta(0) = 0
+        self.log_stretch = nn.Parameter(torch.zeros(knots - 1))  # one per interval between knots
+        rho_k = torch.linspace(0, self.rho_max, knots, dtype=torch.float64)
+        self.register_buffer("atan_step", torch.diff(torch.atan(rho_k)).float())  # the template's growth
 
     def profile(self, rho: torch.Tensor) -> torch.Tensor:
-        """theta(rho) = atan(rho) + delta(rho), delta piecewise linear on the knots (clamped)."""
-        K = self.delta.numel() + 1
+        """theta(rho) = atan(rho) + delta(rho), delta piecewise linear on the knots (clamped), its knot
+        values delta_k = sum_{j<=k} atan_step_j (exp(w_j) - 1), delta_0 = 0."""
+        K = self.log_stretch.numel() + 1
         t = (rho / self.rho_max).clamp(0, 1) * (K - 1)
         i = t.detach().floor().clamp(max=K - 2).long()
         w = t - i
-        d = torch.cat([self.delta.new_zeros(1), self.delta.to(rho.dtype)])
+        steps = self.atan_step.to(rho.dtype) * torch.expm1(self.log_stretch.to(rho.dtype))
+        d = torch.cat([steps.new_zeros(1), steps.cumsum(0)])
         return torch.atan(rho) + (1 - w) * d[i] + w * d[i + 1]
 
     def forward(self, dtype=torch.float32) -> torch.Tensor:

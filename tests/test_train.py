@@ -426,7 +426,7 @@ def test_radial_rays_gradients_match_finite_differences_in_float64():
     radial = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 32, "ray_residual": "radial",
                        "ray_radial_knots": 5}).ray_radial.double()
     torch.manual_seed(0)
-    names = ("center", "log_aspect", "delta")
+    names = ("center", "log_aspect", "log_stretch")
     args = tuple((getattr(radial, n).detach() + 0.1 * torch.randn_like(getattr(radial, n))).requires_grad_(True)
                  for n in names)
 
