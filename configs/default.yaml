@@ -46,8 +46,9 @@ model:
                          # radial = one learned radially symmetric central camera (model.RadialRays: centre, pixel
                          # aspect, polar angle theta(rho) on knots; experimental, README "Learning the ray surface")
   ray_grid_cell: 8       # grid cell in pixels (ray_residual: grid)
-  ray_radial_knots: 16   # knots of the polar-angle profile theta(rho) (ray_residual: radial)
-  ray_radial_center: learned  # ray_residual: radial: learned = the centre is learned too; template = held at the template's
+  ray_radial_knots: null # knots of the polar-angle profile theta(rho) (ray_residual: radial); null = 16
+  ray_radial_center: null  # ray_residual: radial: null / learned = the centre is learned too; template = held at the
+                         # template's (null defaults keep finished reproduce rows' config hashes)
   ray_grid_symmetry: null  # ray_residual: grid, experimental: vertical = the residual of row v is that of row H-1-v
                          # with y negated (a camera symmetric about its horizontal centre line); null = none
   window_center: null    # where the k x k association windows sit (ray surfaces): null = template, where the
@@ -68,7 +69,7 @@ train:
                          # than the paper's; 10 and 50 saturated the decoder's tanh and collapsed the rays: with the
                          # surface-pitch kernel, 10 on the full fisheye drive took them from 38 to 73 deg off by step 440)
   lr_decay_at: null      # fraction of training after which every learning rate is x lr_decay_factor (monodepth2:
-  lr_decay_factor: 0.1   # x0.1 at 15 of 20 epochs = 0.75); null = constant (the paper)
+  lr_decay_factor: null  # x0.1 at 15 of 20 epochs = 0.75); lr_decay_at null = constant (the paper); factor null = 0.1
   ssim_alpha: 0.85       # alpha of eq. 5
   smooth_weight: 0.001   # lambda_d of eq. 4
   automask: true         # monodepth2 auto-masking of static pixels

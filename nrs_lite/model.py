@@ -197,7 +197,7 @@ class NRSModel(nn.Module):
         if learned and residual == "radial":
             k = _pinhole_params(meta, mode) if mode == "nrs_known" else {"fx": W / 2, "fy": H / 2, "cx": W / 2, "cy": H / 2}
             self.ray_radial = RadialRays(k["fx"], k["fy"], k["cx"], k["cy"], H, W,
-                                         knots=self.config.get("ray_radial_knots", 16),
+                                         knots=16 if self.config.get("ray_radial_knots") is None else self.config["ray_radial_knots"],
                                          center=self.config.get("ray_radial_center") or "learned")
         self.grid_symmetry = self.config.get("ray_grid_symmetry")
         if self.grid_symmetry not in (None, "vertical"):

@@ -141,7 +141,8 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     scale = tr.get("ray_lr_scale", 1.0)
     if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and scale > 0):
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
-    decay, factor = tr.get("lr_decay_at"), tr.get("lr_decay_factor", 0.1)
+    decay, factor = tr.get("lr_decay_at"), tr.get("lr_decay_factor")
+    factor = 0.1 if factor is None else factor
     if decay is not None and (isinstance(decay, bool) or not (isinstance(decay, (int, float)) and 0 <= decay <= 1)):
         raise ConfigError(f"train.lr_decay_at: expected null or a fraction of training in [0, 1], got {decay!r}")
     if isinstance(factor, bool) or not (isinstance(factor, (int, float)) and factor > 0):
@@ -495,7 +496,8 @@ class Trainer:
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()
         decay = tr.get("lr_decay_at")  # monodepth2's step schedule: every lr x lr_decay_factor from then on
-        factor = float(tr.get("lr_decay_factor", 0.1)) if decay is not None and self.step >= decay * int(tr["steps"]) else 1.0
+        factor = tr.get("lr_decay_factor")
+        factor = (0.1 if factor is None else float(factor)) if decay is not None and self.step >= decay * int(tr["steps"]) else 1.0
         for group, base in zip(self.optimizer.param_groups, self._base_lrs):
             group["lr"] = base * factor
         self.optimizer.step()

@@ -156,6 +156,17 @@ def test_config_hash_ignores_cosmetic_and_unset_keys_only():
     assert reproduce._hash_config(changed) != key
 
 
+def test_experimental_options_default_to_null_so_finished_rows_keep_their_hash():
+    # options added after the tables were trained must not enter the hash of a row that leaves them
+    # unset (a non-null default would retrain every finished row on the next `reproduce`)
+    cfg = train.load_config(None, {}, fast=False)
+    later = {"model": ("ray_grid_symmetry", "window_center", "ray_radial_knots", "ray_radial_center"),
+             "train": ("lr_decay_at", "lr_decay_factor"), "schedules": ("ray_temperature_pitches",)}
+    for section, keys in later.items():
+        for key in keys:
+            assert key in cfg[section] and cfg[section][key] is None, f"{section}.{key} = {cfg[section].get(key)!r}"
+
+
 def test_finished_rows_survive_a_moved_checkout_and_the_old_hash(tmp_path, capsys, monkeypatch):
     """Moving results + data (a moved checkout) keeps finished rows; a row hashed the old way (with
     the absolute data folder) is skipped too, and its hash rewritten to the new one."""
