@@ -295,14 +295,15 @@ class NRSModel(nn.Module):
             m = torch.where(flipped.view(B, 1, 1, 1), m.flip(-1), m)
             return cameras.RaySurface(q, m)
         q0 = self.template.to(dtype).expand(B, 3, H, W)
-        if self.ray_grid is not None:  # the camera's own residual: the flipped image sees the flipped surface
-            r = F.interpolate(self.ray_grid.to(dtype), size=(H, W), mode="bilinear", align_corners=True)
-            if self.grid_symmetry == "vertical":  # the residual of row v is that of row H-1-v with y negated
-                r = 0.5 * (r + r.flip(-2) * r.new_tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1))
+        if self.ray_grid is not None or self.ray_radial is not None:
+            # the camera's own residual (one for every frame): the flipped image sees the flipped surface
+            if self.ray_grid is not None:
+                r = F.interpolate(self.ray_grid.to(dtype), size=(H, W), mode="bilinear", align_corners=True)
+                if self.grid_symmetry == "vertical":  # the residual of row v is that of row H-1-v with y negated
+                    r = 0.5 * (r + r.flip(-2) * r.new_tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1))
+            else:  # Q_r = radial camera - template, blended in by lambda_r
+                r = self.ray_radial(dtype) - q0[:1]
             q = cameras.unit(q0[:1] + self.lambda_r.to(dtype) * r).expand(B, 3, H, W)
-            return cameras.RaySurface(torch.where(flipped.view(B, 1, 1, 1), flip_rays(q), q))
-        if self.ray_radial is not None:  # Q_r = radial camera - template, blended in by lambda_r
-            q = cameras.unit(q0[:1] + self.lambda_r.to(dtype) * (self.ray_radial(dtype) - q0[:1])).expand(B, 3, H, W)
             return cameras.RaySurface(torch.where(flipped.view(B, 1, 1, 1), flip_rays(q), q))
         if self.mode != "nrs_dummy":
             q0 = torch.where(flipped.view(B, 1, 1, 1), flip_rays(q0), q0)
@@ -311,10 +312,18 @@ class NRSModel(nn.Module):
         q = cameras.unit(q0 + self.lambda_r.to(dtype) * out["ray_residual"].to(dtype))
         return cameras.RaySurface(q)
 
+    def ray_parameters(self) -> list:
+        """The ray surface's learned parameters (decoder, grid or radial camera; empty if none)."""
+        if self.depth_net.ray_decoder is not None:
+            return list(self.depth_net.ray_decoder.parameters())
+        if self.ray_radial is not None:
+            return list(self.ray_radial.parameters())
+        return [self.ray_grid] if self.ray_grid is not None else []
+
     @property
     def learns_rays(self) -> bool:
         """True when the ray surface has learned parameters (nrs_known / nrs_dummy)."""
-        return self.ray_grid is not None or self.ray_radial is not None or self.depth_net.ray_decoder is not None
+        return bool(self.ray_parameters())
 
     def predict(self, image: torch.Tensor, flipped: torch.Tensor | None = None) -> dict:
         """Depth and rays for target images (B,3,H,W) in [0,1].

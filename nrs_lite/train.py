@@ -365,6 +365,9 @@ class Trainer:
             self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
         self.optimizer = torch.optim.Adam(self.param_groups(), lr=float(tr["lr"]), betas=tuple(tr["betas"]))
         self._base_lrs = [g["lr"] for g in self.optimizer.param_groups]
+        # train.lr_decay_at: every lr x lr_decay_factor from this step on (monodepth2's step schedule)
+        at, factor = tr.get("lr_decay_at"), tr.get("lr_decay_factor")
+        self._decay = None if at is None else (at * int(tr["steps"]), 0.1 if factor is None else float(factor))
         pitch = None
         if self.model.mode in RAY_MODES or (self.model.mode == "oracle" and self.model.analytic is None):
             from nrs_lite import projection
@@ -396,9 +399,7 @@ class Trainer:
         fast fisheye table, 10x and 50x saturated the tanh head and collapsed the rays (README)."""
         tr = self.cfg["train"]
         lr, scale = float(tr["lr"]), float(tr.get("ray_lr_scale", 1.0))
-        ray = self.model.depth_net.ray_decoder
-        ray = ray if ray is not None else self.model.ray_radial
-        ray = list(ray.parameters()) if ray is not None else [self.model.ray_grid] if self.model.ray_grid is not None else []
+        ray = self.model.ray_parameters()
         ray_ids = {id(p) for p in ray}
         rest = [p for p in self.model.parameters() if id(p) not in ray_ids]
         groups = [{"params": rest, "lr": lr, "name": "networks"}]
@@ -495,9 +496,7 @@ class Trainer:
                        automask=bool(tr["automask"]))
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()
-        decay = tr.get("lr_decay_at")  # monodepth2's step schedule: every lr x lr_decay_factor from then on
-        factor = tr.get("lr_decay_factor")
-        factor = (0.1 if factor is None else float(factor)) if decay is not None and self.step >= decay * int(tr["steps"]) else 1.0
+        factor = self._decay[1] if self._decay is not None and self.step >= self._decay[0] else 1.0
         for group, base in zip(self.optimizer.param_groups, self._base_lrs):
             group["lr"] = base * factor
         self.optimizer.step()

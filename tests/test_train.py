@@ -395,6 +395,7 @@ def test_radial_rays_start_at_the_template_and_can_be_a_cv2_fisheye():
     xy = cv2.fisheye.undistortPoints(uv[None], K, D, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15))[0]
     truth = torch.nn.functional.normalize(torch.from_numpy(np.concatenate([xy, np.ones((len(uv), 1))], 1)), dim=1)
     truth = truth.T.reshape(1, 3, H, W).float()
+
     def angle(q):
         return torch.rad2deg(torch.atan2(torch.linalg.cross(q, truth, dim=1).norm(dim=1), (q * truth).sum(1)))
 
