@@ -112,6 +112,8 @@ schedules:
                          # learns the fisheye rays to a ~3 deg median in 400 steps, 1 pitch to 7 (bench/ray_learning.py)
                          # In joint training from the true camera, though, a 2-pitch ray branch runs away (85 deg in
                          # 100 steps) where the joint projection stays within 2.5 deg (README "Learning the ray surface")
+                         # A dict {start, end, begin_fraction, end_fraction} ramps the width (linear); where it equals
+                         # `temperature`'s width the loss is the joint projection again (computed once)
   coarse_until: 0.0      # fraction of training that associates on the half-resolution ray surface (paper: all;
                          # at 64x96 the half-resolution search drops ~25% of the pixels and is ~0.5 px off)
 

@@ -29,6 +29,8 @@ x-negated); dummy priors do not.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -424,8 +426,10 @@ class NRSModel(nn.Module):
         # decoupled ray gradient (schedules.ray_temperature_pitches): depth and pose learn through a
         # projection onto the detached rays at the schedule's temperature; the rays learn through a
         # second projection of the detached points at the wider ray temperature
-        split = (sched.get("ray_temperature") is not None and self.learns_rays
-                 and float(sched.get("lambda_r", 1.0)) > 0)
+        # (a ray kernel equal to the schedule's is the joint projection: one projection, the same gradients)
+        rt = sched.get("ray_temperature")
+        split = (rt is not None and self.learns_rays and float(sched.get("lambda_r", 1.0)) > 0
+                 and not math.isclose(float(rt), float(sched["temperature"]), rel_tol=1e-6))
         rays_net = pred["rays"].detach() if split else pred["rays"]
         cam_net = cameras.RaySurface(rays_net, cam.valid_mask()) if split else cam
         temperature, ray_temperature = sched.get("temperature"), sched.get("ray_temperature")

@@ -125,7 +125,11 @@ class TrainingSchedules:
         pitch: angular pitch in radians of the template ray field (see ``projection.angular_pitch``).
         ray_temperature_pitches: kernel width (full-resolution pitches) of the ray surface's own
             projection (decoupled ray gradient, :meth:`nrs_lite.model.NRSModel.forward`); ``at()``
-            returns it as ``ray_temperature`` (None: one joint projection).
+            returns it as ``ray_temperature`` (None: one joint projection). A number holds the width;
+            a dict(start, end, begin_fraction, end_fraction) ramps it linearly (:class:`LinearRamp`),
+            e.g. from a wide kernel to the schedule's own width, where the two projections are the
+            joint one again (the decoupled branches settle where the joint loss is stationary only
+            when their kernels are equal).
 
     Temperatures given in pitches are widths in pitches of the ray field actually searched: while
     ``coarse`` is on, that is the half-resolution surface (pitch ``COARSE_PITCH_RATIO`` x ``pitch``),
@@ -140,15 +144,20 @@ class TrainingSchedules:
         self.config = {"lambda_r": dict(lambda_r or {}), "temperature": dict(temperature or {}),
                        "window": dict(window or {}), "coarse_until": float(coarse_until),
                        "pitch": None if pitch is None else float(pitch)}
+        self._ray_width = None  # step -> ray kernel width in pitches
         if ray_temperature_pitches is not None:
-            from nrs_lite.projection import temperature_for_width
-
-            if not float(ray_temperature_pitches) > 0 or pitch is None or not pitch > 0:
-                raise ValueError(f"ray_temperature_pitches: expected a width > 0 (and the ray field's pitch), "
-                                 f"got {ray_temperature_pitches} (pitch {pitch})")
-            self.config["ray_temperature_pitches"] = float(ray_temperature_pitches)
-        self._ray_temperature = (None if ray_temperature_pitches is None
-                                 else float(temperature_for_width(float(ray_temperature_pitches) * pitch)))
+            rt = ray_temperature_pitches
+            ramp = dict(rt) if isinstance(rt, dict) else {"start": rt, "end": rt}
+            unknown = set(ramp) - _RAY_KERNEL_KEYS
+            widths = [ramp.get("start"), ramp.get("end", ramp.get("start"))]
+            if unknown or not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in widths) \
+                    or pitch is None or not pitch > 0:
+                raise ValueError(f"ray_temperature_pitches: expected a width > 0 or a dict of "
+                                 f"{sorted(_RAY_KERNEL_KEYS)} with widths > 0 (and the ray field's pitch), "
+                                 f"got {rt!r} (pitch {pitch})")
+            self.config["ray_temperature_pitches"] = float(rt) if not isinstance(rt, dict) else dict(rt)
+            ramp.setdefault("end", ramp["start"])
+            self._ray_width = LinearRamp(self.total_steps, **{k: float(v) for k, v in ramp.items()})
         self.lambda_r = LinearRamp(self.total_steps, **self.config["lambda_r"])
         self.window = WindowSchedule(self.total_steps, **self.config["window"])
         self.coarse = CoarseSchedule(self.total_steps, self.config["coarse_until"])
@@ -171,8 +180,13 @@ class TrainingSchedules:
         temperature = float(self.temperature(s))
         if coarse and self._in_pitches:
             temperature *= COARSE_PITCH_RATIO ** 2
+        ray_temperature = None
+        if self._ray_width is not None:
+            from nrs_lite.projection import temperature_for_width
+
+            ray_temperature = float(temperature_for_width(self._ray_width(s) * self.config["pitch"]))
         return {"lambda_r": self.lambda_r(s), "temperature": temperature,
-                "window": self.window(s), "coarse": coarse, "ray_temperature": self._ray_temperature,
+                "window": self.window(s), "coarse": coarse, "ray_temperature": ray_temperature,
                 "pitch_unit": self._pitch_unit}
 
     def advance(self) -> None:
@@ -189,6 +203,7 @@ class TrainingSchedules:
         self.step = int(state["step"])
 
 
+_RAY_KERNEL_KEYS = {"start", "end", "begin_fraction", "end_fraction"}
 _TEMPERATURE_KEYS = {"start", "end", "start_pitches", "end_pitches", "fraction", "kind", "pitch_of"}
 PITCH_OF = ("template", "surface")
 

@@ -151,9 +151,12 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     if pitch_of is not None and pitch_of not in PITCH_OF:
         raise ConfigError(f"schedules.temperature.pitch_of: expected null or one of {PITCH_OF}, got {pitch_of!r}")
     ray_kernel = cfg["schedules"].get("ray_temperature_pitches")
-    if ray_kernel is not None and (isinstance(ray_kernel, bool)
-                                   or not (isinstance(ray_kernel, (int, float)) and ray_kernel > 0)):
-        raise ConfigError(f"schedules.ray_temperature_pitches: expected null or a positive number, got {ray_kernel!r}")
+    widths = ([ray_kernel.get("start"), ray_kernel.get("end", ray_kernel.get("start"))]
+              if isinstance(ray_kernel, dict) else [ray_kernel])
+    if ray_kernel is not None and not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0
+                                          for w in widths):
+        raise ConfigError(f"schedules.ray_temperature_pitches: expected null, a positive number or a dict "
+                          f"(start, end, begin_fraction, end_fraction) of positive widths, got {ray_kernel!r}")
     win = cfg["schedules"]["window"]
     coarse = float(cfg["schedules"].get("coarse_until", 0.0)) > 0
     for key in ("start", "end"):

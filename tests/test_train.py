@@ -545,6 +545,39 @@ def test_ray_temperature_schedule():
     assert "ray_temperature_pitches" in _one_line(info.value) and "'wide'" in str(info.value)
 
 
+def test_ray_kernel_ramp_ends_in_the_joint_projection():
+    # a dict ramps the ray kernel's width linearly; where it equals the schedule's width the forward
+    # pass is the joint projection (one projection; test above: equal kernels give equal gradients)
+    from nrs_lite.schedules import TrainingSchedules
+
+    ramp = {"start": 2.0, "end": 1.0, "begin_fraction": 0.2, "end_fraction": 0.6}
+    s = TrainingSchedules(10, temperature={"start_pitches": 1.0, "end_pitches": 1.0}, pitch=0.02,
+                          ray_temperature_pitches=ramp)
+    widths = [s.at(k)["ray_temperature"] ** 0.5 / 0.02 for k in range(11)]
+    assert widths[:3] == pytest.approx([2.0, 2.0, 2.0]) and widths[4] == pytest.approx(1.5)
+    assert widths[6:] == pytest.approx([1.0] * 5)
+    assert s.at(8)["ray_temperature"] == pytest.approx(s.at(8)["temperature"])
+    for bad in ({"start": 2.0, "end": 0.0}, {"start": 2.0, "stop": 1.0}, {"end": 1.0}):
+        with pytest.raises(ValueError, match="ray_temperature_pitches"):
+            TrainingSchedules(10, pitch=0.02, ray_temperature_pitches=bad)
+    with pytest.raises(ConfigError) as info:
+        load_config(None, {"schedules.ray_temperature_pitches": {"start": 2, "end": -1}}, fast=False)
+    assert "ray_temperature_pitches" in _one_line(info.value) and "-1" in str(info.value)
+
+    torch.manual_seed(0)
+    model = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 64, "ray_residual": "grid", "ray_grid_cell": 8})
+    calls = []
+    real = model.project
+    model.project = lambda *a, **k: calls.append(1) or real(*a, **k)
+    target, contexts = torch.rand(2, 3, 32, 64), torch.rand(2, 2, 3, 32, 64)
+    base = {"lambda_r": 1.0, "window": 5, "coarse": False, "temperature": 1e-3}
+    n_scales = len(model.predict(target)["depth_scales"])
+    for rt, per_scale in ((1e-3 * (1 + 1e-9), 2), (4e-3, 4)):
+        calls.clear()
+        model(target, contexts, dict(base, ray_temperature=rt))
+        assert len(calls) == per_scale * n_scales
+
+
 @pytest.mark.parametrize("mode", ["pinhole_dummy", "oracle"])
 def test_log_tracks_the_rays_against_the_true_camera(data, tmp_path, mode):
     """losses.csv's rays_median_deg: the dummy pinhole's fixed rays vs the fisheye (computed here
