@@ -114,6 +114,8 @@ schedules:
                          # 100 steps) where the joint projection stays within 2.5 deg (README "Learning the ray surface")
                          # A dict {start, end, begin_fraction, end_fraction} ramps the width (linear); where it equals
                          # `temperature`'s width the loss is the joint projection again (computed once)
+  surface_centers_from: null  # experimental: from this fraction of training on the windows sit where the learned
+                         # surface sees each point (as model.window_center: surface), before it the template's flow
   coarse_until: 0.0      # fraction of training that associates on the half-resolution ray surface (paper: all;
                          # at 64x96 the half-resolution search drops ~25% of the pixels and is ~0.5 px off)
 

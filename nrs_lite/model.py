@@ -457,7 +457,8 @@ class NRSModel(nn.Module):
         for s, depth in enumerate(pred["depth_scales"]):
             points = depth * rays_net  # eq. 7 (S = 0); for a pinhole the same points as eq. 2
             centers = [None] * C  # window centres (no gradient), shared by both projections
-            if sched["window"] is not None and self.center_mode == "surface" and isinstance(cam, cameras.RaySurface):
+            surface = self.center_mode == "surface" or bool(sched.get("surface_centers"))
+            if sched["window"] is not None and surface and isinstance(cam, cameras.RaySurface):
                 centers = [projection.surface_center(poses.transform_points(Ts[c].detach(), points.detach()),
                                                      rays_net.detach(), ray_mask=_candidates(cam, cand)) for c in range(C)]
             elif pred["template"] is not None and sched["window"] is not None:

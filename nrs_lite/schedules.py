@@ -139,11 +139,15 @@ class TrainingSchedules:
 
     def __init__(self, total_steps: int, lambda_r: dict | None = None, temperature: dict | None = None,
                  window: dict | None = None, coarse_until: float = 0.0, pitch: float | None = None,
-                 ray_temperature_pitches: float | None = None):
+                 ray_temperature_pitches: float | dict | None = None, surface_centers_from: float | None = None):
         self.total_steps = int(total_steps)
         self.config = {"lambda_r": dict(lambda_r or {}), "temperature": dict(temperature or {}),
                        "window": dict(window or {}), "coarse_until": float(coarse_until),
                        "pitch": None if pitch is None else float(pitch)}
+        self._surface_from = None
+        if surface_centers_from is not None:
+            self.config["surface_centers_from"] = _check_fraction("surface_centers_from", surface_centers_from)
+            self._surface_from = self.config["surface_centers_from"] * self.total_steps
         self._ray_width = None  # step -> ray kernel width in pitches
         if ray_temperature_pitches is not None:
             rt = ray_temperature_pitches
@@ -187,7 +191,8 @@ class TrainingSchedules:
             ray_temperature = float(temperature_for_width(self._ray_width(s) * self.config["pitch"]))
         return {"lambda_r": self.lambda_r(s), "temperature": temperature,
                 "window": self.window(s), "coarse": coarse, "ray_temperature": ray_temperature,
-                "pitch_unit": self._pitch_unit}
+                "pitch_unit": self._pitch_unit,
+                "surface_centers": self._surface_from is not None and s >= self._surface_from}
 
     def advance(self) -> None:
         """Move to the next optimisation step."""

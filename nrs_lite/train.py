@@ -380,7 +380,8 @@ class Trainer:
         s = self.cfg["schedules"]
         self.schedules = TrainingSchedules(int(tr["steps"]), s["lambda_r"], s["temperature"], s["window"],
                                            s["coarse_until"], pitch=pitch if pitch else 1e-2,
-                                           ray_temperature_pitches=s.get("ray_temperature_pitches"))
+                                           ray_temperature_pitches=s.get("ray_temperature_pitches"),
+                                           surface_centers_from=s.get("surface_centers_from"))
         self._softmax = pitch is not None  # the softmax projection (and its temperature) is used
         self.sampler = torch.utils.data.DistributedSampler(
             self.dataset, num_replicas=self.world_size, rank=self.rank, shuffle=True, seed=int(self.cfg["seed"]))

@@ -709,3 +709,30 @@ def test_context_pixels_outside_the_data_mask_are_no_candidates(data, tmp_path, 
     with pytest.raises(ConfigError) as info:
         Trainer(tiny(data, tmp_path / "bad", **{"model.mask_candidates": "yes"}))
     assert "mask_candidates" in _one_line(info.value)
+
+
+def test_surface_centers_from_switches_the_window_centres(monkeypatch):
+    # schedules.surface_centers_from: template-flow windows before that fraction, the learned
+    # surface's own projection (projection.surface_center) from it on
+    from nrs_lite.schedules import TrainingSchedules
+
+    s = TrainingSchedules(10, pitch=0.02, surface_centers_from=0.5)
+    assert [s.at(k)["surface_centers"] for k in (0, 4, 5, 9)] == [False, False, True, True]
+    assert TrainingSchedules(10, pitch=0.02).at(9)["surface_centers"] is False
+    with pytest.raises(ValueError, match="surface_centers_from"):
+        TrainingSchedules(10, pitch=0.02, surface_centers_from=1.5)
+
+    torch.manual_seed(0)
+    model = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 64, "ray_residual": "grid", "ray_grid_cell": 8})
+    calls = {"surface": 0, "template": 0}
+    real_surface, real_template = projection.surface_center, model.window_center
+    monkeypatch.setattr(projection, "surface_center",
+                        lambda *a, **k: calls.__setitem__("surface", calls["surface"] + 1) or real_surface(*a, **k))
+    model.window_center = lambda *a, **k: calls.__setitem__("template", calls["template"] + 1) or real_template(*a, **k)
+    target, contexts = torch.rand(2, 3, 32, 64), torch.rand(2, 2, 3, 32, 64)
+    base = {"lambda_r": 1.0, "window": 5, "coarse": False, "temperature": 1e-3}
+    model(target, contexts, dict(base, surface_centers=False))
+    assert calls["surface"] == 0 and calls["template"] > 0
+    calls.update(surface=0, template=0)
+    model(target, contexts, dict(base, surface_centers=True))
+    assert calls["surface"] > 0 and calls["template"] == 0
