@@ -70,6 +70,7 @@ train:
                          # surface-pitch kernel, 10 on the full fisheye drive took them from 38 to 73 deg off by step 440)
   lr_decay_at: null      # fraction of training after which every learning rate is x lr_decay_factor (monodepth2:
   lr_decay_factor: null  # x0.1 at 15 of 20 epochs = 0.75); lr_decay_at null = constant (the paper); factor null = 0.1
+  ray_lr_decay_at: null  # experimental: the ray group's lr alone x lr_decay_factor from this fraction on (null = never)
   ssim_alpha: 0.85       # alpha of eq. 5
   smooth_weight: 0.001   # lambda_d of eq. 4
   automask: true         # monodepth2 auto-masking of static pixels

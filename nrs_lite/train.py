@@ -143,8 +143,10 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
     decay, factor = tr.get("lr_decay_at"), tr.get("lr_decay_factor")
     factor = 0.1 if factor is None else factor
-    if decay is not None and (isinstance(decay, bool) or not (isinstance(decay, (int, float)) and 0 <= decay <= 1)):
-        raise ConfigError(f"train.lr_decay_at: expected null or a fraction of training in [0, 1], got {decay!r}")
+    for key in ("lr_decay_at", "ray_lr_decay_at"):
+        at = tr.get(key)
+        if at is not None and (isinstance(at, bool) or not (isinstance(at, (int, float)) and 0 <= at <= 1)):
+            raise ConfigError(f"train.{key}: expected null or a fraction of training in [0, 1], got {at!r}")
     if isinstance(factor, bool) or not (isinstance(factor, (int, float)) and factor > 0):
         raise ConfigError(f"train.lr_decay_factor: expected a positive number, got {factor!r}")
     pitch_of = (cfg["schedules"].get("temperature") or {}).get("pitch_of")
@@ -369,8 +371,11 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.param_groups(), lr=float(tr["lr"]), betas=tuple(tr["betas"]))
         self._base_lrs = [g["lr"] for g in self.optimizer.param_groups]
         # train.lr_decay_at: every lr x lr_decay_factor from this step on (monodepth2's step schedule)
-        at, factor = tr.get("lr_decay_at"), tr.get("lr_decay_factor")
-        self._decay = None if at is None else (at * int(tr["steps"]), 0.1 if factor is None else float(factor))
+        # train.ray_lr_decay_at: the ray group's lr alone x lr_decay_factor from this step on
+        factor = 0.1 if tr.get("lr_decay_factor") is None else float(tr["lr_decay_factor"])
+        at, ray_at = tr.get("lr_decay_at"), tr.get("ray_lr_decay_at")
+        self._decay = (None if at is None else at * int(tr["steps"]),
+                       None if ray_at is None else ray_at * int(tr["steps"]), factor)
         pitch = None
         if self.model.mode in RAY_MODES or (self.model.mode == "oracle" and self.model.analytic is None):
             from nrs_lite import projection
@@ -500,9 +505,11 @@ class Trainer:
                        automask=bool(tr["automask"]))
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()
-        factor = self._decay[1] if self._decay is not None and self.step >= self._decay[0] else 1.0
+        at, ray_at, factor = self._decay
         for group, base in zip(self.optimizer.param_groups, self._base_lrs):
-            group["lr"] = base * factor
+            decays = (at is not None and self.step >= at) + (
+                group["name"] == "ray_decoder" and ray_at is not None and self.step >= ray_at)
+            group["lr"] = base * factor ** decays
         self.optimizer.step()
         loss = out["loss"].detach()
         if self.distributed:  # log the mean over ranks

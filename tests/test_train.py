@@ -341,7 +341,17 @@ def test_step_decay_scales_every_learning_rate_from_its_fraction_on(data, tmp_pa
     assert lrs == pytest.approx([2e-4] * 3 + [2e-5] * 2)  # steps 1-3 before 0.6 x 5, steps 4-5 after
     groups = {g["name"]: g["lr"] for g in trainer.optimizer.param_groups}
     assert groups["ray_decoder"] == pytest.approx(10 * 2e-5)
-    for bad in ({"train.lr_decay_at": 1.5}, {"train.lr_decay_at": 0.5, "train.lr_decay_factor": 0}):
+    # train.ray_lr_decay_at: the ray group alone, on top of the common decay
+    ray_only = Trainer(tiny(data, tmp_path / "raydecay", **{"train.ray_lr_decay_at": 0.2, "train.ray_lr_scale": 10.0}))
+    ray_only.train()
+    assert [float(r["lr"]) for r in read_log(tmp_path / "raydecay")] == pytest.approx([2e-4] * 5)
+    groups = {g["name"]: g["lr"] for g in ray_only.optimizer.param_groups}
+    assert groups["ray_decoder"] == pytest.approx(10 * 2e-4 * 0.1) and groups["networks"] == pytest.approx(2e-4)
+    both = Trainer(tiny(data, tmp_path / "both", **dict(over, **{"train.ray_lr_decay_at": 0.2})))
+    both.train()
+    assert {g["name"]: g["lr"] for g in both.optimizer.param_groups}["ray_decoder"] == pytest.approx(10 * 2e-4 * 0.01)
+    for bad in ({"train.lr_decay_at": 1.5}, {"train.lr_decay_at": 0.5, "train.lr_decay_factor": 0},
+                {"train.ray_lr_decay_at": -0.1}):
         with pytest.raises(ConfigError) as info:
             Trainer(tiny(data, tmp_path / "bad", **bad))
         assert "lr_decay" in _one_line(info.value)
