@@ -178,7 +178,8 @@ class TrainingSchedules:
         self.step = 0
 
     def at(self, step: int | None = None) -> dict:
-        """Values at ``step`` (default: the current step): lambda_r, temperature, window, coarse."""
+        """Values at ``step`` (default: the current step): lambda_r, temperature, window, coarse,
+        ray_temperature, pitch_unit, surface_centers."""
         s = self.step if step is None else int(step)
         coarse = self.coarse(s)
         temperature = float(self.temperature(s))

@@ -141,7 +141,7 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     scale = tr.get("ray_lr_scale", 1.0)
     if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and scale > 0):
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
-    decay, factor = tr.get("lr_decay_at"), tr.get("lr_decay_factor")
+    factor = tr.get("lr_decay_factor")
     factor = 0.1 if factor is None else factor
     for key in ("lr_decay_at", "ray_lr_decay_at"):
         at = tr.get(key)
@@ -159,6 +159,11 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
                                           for w in widths):
         raise ConfigError(f"schedules.ray_temperature_pitches: expected null, a positive number or a dict "
                           f"(start, end, begin_fraction, end_fraction) of positive widths, got {ray_kernel!r}")
+    surface_from = cfg["schedules"].get("surface_centers_from")
+    if surface_from is not None and (isinstance(surface_from, bool) or not (
+            isinstance(surface_from, (int, float)) and 0 <= surface_from <= 1)):
+        raise ConfigError(f"schedules.surface_centers_from: expected null or a fraction of training in [0, 1], "
+                          f"got {surface_from!r}")
     win = cfg["schedules"]["window"]
     coarse = float(cfg["schedules"].get("coarse_until", 0.0)) > 0
     for key in ("start", "end"):

@@ -731,6 +731,9 @@ def test_surface_centers_from_switches_the_window_centres(monkeypatch):
     assert TrainingSchedules(10, pitch=0.02).at(9)["surface_centers"] is False
     with pytest.raises(ValueError, match="surface_centers_from"):
         TrainingSchedules(10, pitch=0.02, surface_centers_from=1.5)
+    with pytest.raises(ConfigError) as info:
+        load_config(None, {"schedules.surface_centers_from": "late"}, fast=False)
+    assert "surface_centers_from" in _one_line(info.value) and "'late'" in str(info.value)
 
     torch.manual_seed(0)
     model = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 64, "ray_residual": "grid", "ray_grid_cell": 8})
