@@ -116,7 +116,7 @@ schedules:
                          # A dict {start, end, begin_fraction, end_fraction} ramps the width (linear); where it equals
                          # `temperature`'s width the loss is the joint projection again (computed once). Ramped
                          # 2 -> 1 pitch over 30-50 % (radial rays, lr x100) the rays no longer run away: 3.4 deg at
-                         # 1000 steps (seed 0), 5.8 (seed 1); seed 2's depth collapses during the blend (README)
+                         # 1000 steps (seed 0), 5.8 (seed 1); seed 2's depth is constant before the rays move (README)
   surface_centers_from: null  # experimental: from this fraction of training on the windows sit where the learned
                          # surface sees each point (as model.window_center: surface), before it the template's flow
   coarse_until: 0.0      # fraction of training that associates on the half-resolution ray surface (paper: all;
