@@ -25,10 +25,9 @@ from pathlib import Path
 import torch
 
 from nrs_lite import cameras, projection
-from nrs_lite.train import generate_synthetic
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ray_learning import SPEC, load  # noqa: E402  (the same drive and loader)
+from ray_learning import drive_arguments, open_drive  # noqa: E402  (the same drive and loader)
 
 RINGS = ((0, 10), (10, 20), (20, 26), (26, 29), (29, 32), (32, 60))
 
@@ -71,13 +70,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--widths", type=float, nargs="+", default=[0.5, 1.0, 2.0, 3.0], help="kernel widths in pitches")
     ap.add_argument("--pairs", type=int, default=20, help="target frames used (each with its contexts)")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--data", default="data/synthetic/bench_fisheye_64x96_t60_pan8_nod3")
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    root = Path(args.data)
-    generate_synthetic(root, SPEC)  # resumable: renders only what is missing
-    for w, row in bias(load(root / "train"), args.widths, args.pairs).items():
+    args = drive_arguments(ap).parse_args()
+    for w, row in bias(open_drive(args), args.widths, args.pairs).items():
         rings = " ".join(f"[{k}) {v:+.3f}" for k, v in row["radial_mean_px_by_ring"].items())
         print(f"width {w:g} pitches: median |soft - exact| {row['median_px']:.3f} px; "
               f"mean radial offset by ring (px from the centre): {rings}", flush=True)

@@ -50,6 +50,21 @@ def load(root: Path):
             items[0]["rays"][None], items[0]["valid"][None])
 
 
+def drive_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The ``--threads`` and ``--data`` options of the benches on this drive."""
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--data", default="data/synthetic/bench_fisheye_64x96_t60_pan8_nod3")
+    return ap
+
+
+def open_drive(args):
+    """Set the thread count, render the drive where it is missing (resumable) and :func:`load` it."""
+    torch.set_num_threads(args.threads)
+    root = Path(args.data)
+    generate_synthetic(root, SPEC)
+    return load(root / "train")
+
+
 def surface(q0: torch.Tensor, grids) -> torch.Tensor:
     """Rays of the template + the sum of the upsampled residual grids (one grid: NRSModel with
     ``ray_residual: grid``; several: a pyramid of ever coarser cells)."""
@@ -141,13 +156,8 @@ def main() -> None:
                     help="residual = sum of this many grids, cells cell * 2^k (a pyramid; 1 = one grid)")
     ap.add_argument("--pitch-of", default="template", choices=["template", "surface"],
                     help="kernel widths in pitches of the template (fixed) or of the surface at each step")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--data", default="data/synthetic/bench_fisheye_64x96_t60_pan8_nod3")
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    root = Path(args.data)
-    generate_synthetic(root, SPEC)  # resumable: renders only what is missing
-    data = load(root / "train")
+    args = drive_arguments(ap).parse_args()
+    data = open_drive(args)
     for width in args.widths:
         t0 = time.perf_counter()
         rows = run(width, args.steps, args.lr, data, cell=args.cell, window=args.window, center=args.center,

@@ -151,17 +151,11 @@ class TrainingSchedules:
         self._ray_width = None  # step -> ray kernel width in pitches
         if ray_temperature_pitches is not None:
             rt = ray_temperature_pitches
-            ramp = dict(rt) if isinstance(rt, dict) else {"start": rt, "end": rt}
-            unknown = set(ramp) - _RAY_KERNEL_KEYS
-            widths = [ramp.get("start"), ramp.get("end", ramp.get("start"))]
-            if unknown or not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in widths) \
-                    or pitch is None or not pitch > 0:
-                raise ValueError(f"ray_temperature_pitches: expected a width > 0 or a dict of "
-                                 f"{sorted(_RAY_KERNEL_KEYS)} with widths > 0 (and the ray field's pitch), "
-                                 f"got {rt!r} (pitch {pitch})")
+            ramp = ray_kernel_ramp(rt)
+            if pitch is None or not pitch > 0:
+                raise ValueError(f"ray_temperature_pitches: needs the ray field's pitch (> 0 rad), got {pitch}")
             self.config["ray_temperature_pitches"] = float(rt) if not isinstance(rt, dict) else dict(rt)
-            ramp.setdefault("end", ramp["start"])
-            self._ray_width = LinearRamp(self.total_steps, **{k: float(v) for k, v in ramp.items()})
+            self._ray_width = LinearRamp(self.total_steps, **ramp)
         self.lambda_r = LinearRamp(self.total_steps, **self.config["lambda_r"])
         self.window = WindowSchedule(self.total_steps, **self.config["window"])
         self.coarse = CoarseSchedule(self.total_steps, self.config["coarse_until"])
@@ -210,6 +204,19 @@ class TrainingSchedules:
 
 
 _RAY_KERNEL_KEYS = {"start", "end", "begin_fraction", "end_fraction"}
+
+
+def ray_kernel_ramp(spec) -> dict:
+    """``schedules.ray_temperature_pitches`` (a width > 0, or a dict of ``_RAY_KERNEL_KEYS`` with widths
+    > 0) -> :class:`LinearRamp` keyword arguments of the width in pitches; ValueError (one line) else."""
+    ramp = dict(spec) if isinstance(spec, dict) else {"start": spec, "end": spec}
+    ramp.setdefault("end", ramp.get("start"))
+    widths = (ramp.get("start"), ramp["end"])
+    if set(ramp) - _RAY_KERNEL_KEYS or not all(
+            isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in widths):
+        raise ValueError(f"ray_temperature_pitches: expected null, a width > 0 or a dict of "
+                         f"{sorted(_RAY_KERNEL_KEYS)} with widths > 0, got {spec!r}")
+    return {k: float(v) for k, v in ramp.items()}
 _TEMPERATURE_KEYS = {"start", "end", "start_pitches", "end_pitches", "fraction", "kind", "pitch_of"}
 PITCH_OF = ("template", "surface")
 

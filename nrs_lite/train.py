@@ -35,7 +35,7 @@ import torch
 import yaml
 
 from nrs_lite.model import CAMERA_MODES, RAY_MODES, ConfigError, NRSModel, flip_pose, flip_rays
-from nrs_lite.schedules import PITCH_OF, TrainingSchedules
+from nrs_lite.schedules import PITCH_OF, TrainingSchedules, ray_kernel_ramp
 
 __all__ = ["ConfigError", "load_config", "Trainer", "load_checkpoint", "flip_batch", "main", "DEFAULT_CONFIG"]
 
@@ -143,27 +143,20 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
     factor = tr.get("lr_decay_factor")
     factor = 0.1 if factor is None else factor
-    for key in ("lr_decay_at", "ray_lr_decay_at"):
-        at = tr.get(key)
-        if at is not None and (isinstance(at, bool) or not (isinstance(at, (int, float)) and 0 <= at <= 1)):
-            raise ConfigError(f"train.{key}: expected null or a fraction of training in [0, 1], got {at!r}")
+    for where, value in (("train.lr_decay_at", tr.get("lr_decay_at")), ("train.ray_lr_decay_at", tr.get("ray_lr_decay_at")),
+                         ("schedules.surface_centers_from", cfg["schedules"].get("surface_centers_from"))):
+        if value is not None and (isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value <= 1)):
+            raise ConfigError(f"{where}: expected null or a fraction of training in [0, 1], got {value!r}")
     if isinstance(factor, bool) or not (isinstance(factor, (int, float)) and factor > 0):
         raise ConfigError(f"train.lr_decay_factor: expected a positive number, got {factor!r}")
     pitch_of = (cfg["schedules"].get("temperature") or {}).get("pitch_of")
     if pitch_of is not None and pitch_of not in PITCH_OF:
         raise ConfigError(f"schedules.temperature.pitch_of: expected null or one of {PITCH_OF}, got {pitch_of!r}")
-    ray_kernel = cfg["schedules"].get("ray_temperature_pitches")
-    widths = ([ray_kernel.get("start"), ray_kernel.get("end", ray_kernel.get("start"))]
-              if isinstance(ray_kernel, dict) else [ray_kernel])
-    if ray_kernel is not None and not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0
-                                          for w in widths):
-        raise ConfigError(f"schedules.ray_temperature_pitches: expected null, a positive number or a dict "
-                          f"(start, end, begin_fraction, end_fraction) of positive widths, got {ray_kernel!r}")
-    surface_from = cfg["schedules"].get("surface_centers_from")
-    if surface_from is not None and (isinstance(surface_from, bool) or not (
-            isinstance(surface_from, (int, float)) and 0 <= surface_from <= 1)):
-        raise ConfigError(f"schedules.surface_centers_from: expected null or a fraction of training in [0, 1], "
-                          f"got {surface_from!r}")
+    if cfg["schedules"].get("ray_temperature_pitches") is not None:
+        try:
+            ray_kernel_ramp(cfg["schedules"]["ray_temperature_pitches"])
+        except ValueError as err:
+            raise ConfigError(f"schedules.{err}") from None
     win = cfg["schedules"]["window"]
     coarse = float(cfg["schedules"].get("coarse_until", 0.0)) > 0
     for key in ("start", "end"):
