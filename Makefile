@@ -23,8 +23,9 @@ $(STAMP):
 
 # The main job: the fast fisheye table end to end (synthetic data, training, evaluation, figures)
 # -> results/fisheye.{md,json} and figures. Resumable: finished rows are skipped on a rerun.
+# Two rows at a time, one thread each (reproduce --jobs).
 demo: setup
-	$(BIN)/python -m nrs_lite reproduce --fast --table fisheye
+	$(BIN)/python -m nrs_lite reproduce --fast --table fisheye --jobs 2
 
 # Headless Chromium for the site's browser test: Debian's chromium + chromium-driver, installed
 # here when missing and we may (root with apt-get); otherwise that one test is skipped with a note.

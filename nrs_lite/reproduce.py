@@ -1,7 +1,7 @@
 """Reproduce the paper's tables at CPU scale on the synthetic street (or on prepared real data).
 
 ``python -m nrs_lite reproduce [--fast] [--table pinhole|fisheye|catadioptric|underwater|dashcam|all]
-[--data synthetic|real] [key=value ...]``
+[--data synthetic|real] [--rows id ...] [--jobs N] [key=value ...]``
 
 Each table is ``configs/tables/<table>.yaml`` (title, the paper's numbers per row, the metrics to
 show, the ``--fast`` overrides) plus one plain training config per row,
@@ -20,6 +20,8 @@ Then write::
 Resumable: a row whose ``results/<table>/<row>/metrics.json`` was written with the same config
 is skipped; an interrupted row resumes from its checkpoint (``results/<table>/<row>/run``).
 ``--fast`` rows live in ``<row>-fast`` folders, so a fast demo never overwrites a full run.
+``--jobs N`` trains N rows at once (of any of the selected tables), each in its own process with
+cores/N threads, longest rows first; a table is written when its last row is done.
 Under ``NRS_FAST=1`` (tests, notebooks) ``--fast`` is implied.
 
 These are *not* the paper's experiments: the paper trains a ResNet18/PackNet for 20 epochs on
@@ -72,6 +74,7 @@ METRIC_NAMES = {
     "snippet_ate_std": "ATE std",
     "trajectory_ate_rmse": "traj. ATE",
     "rays_mean_deg": "ray err (deg)",
+    "rays_median_deg": "ray err median (deg)",
     "rays_aligned_mean_deg": "ray err aligned",
     "ray_cv": "ray CV (%)",
     "abs_rel_constant": "const. Abs Rel",
@@ -309,7 +312,7 @@ def flatten(result: dict) -> dict:
     return out
 
 
-def run_table(
+def plan_table(
     table_name: str,
     fast: bool = False,
     data: str = "synthetic",
@@ -318,11 +321,8 @@ def run_table(
     config_dir=CONFIG_DIR,
     data_dir=DATA_DIR,
     rows=None,
-    figures: bool = True,
-    progress: bool = True,
-) -> dict:
-    """Run (or resume) every row of one table; write results/<table>.{json,md} and figures."""
-    t0 = time.perf_counter()
+) -> tuple[dict, list[dict], dict]:
+    """The table spec, its selected rows and each row's full training config (nothing is run)."""
     results, data_dir = Path(results).resolve(), Path(data_dir).resolve()  # absolute paths in the json
     table = load_table(table_name, config_dir)
     selected = [r for r in table["rows"] if rows is None or r["id"] in rows]
@@ -339,11 +339,26 @@ def run_table(
     if rows is not None and len([r for r in table["rows"] if r["id"] in rows]) != len(set(rows)):
         known = [r["id"] for r in table["rows"]]
         raise ReproduceError(f"--rows: expected ids among {known}, got {list(rows)}")
-    configs = {r["id"]: row_config(table, r, fast, data, overrides or [], results, Path(data_dir)) for r in selected}
-    out_rows, row_results = [], {}
+    configs = {r["id"]: row_config(table, r, fast, data, overrides or [], results, data_dir) for r in selected}
+    return table, selected, configs
+
+
+def write_table(
+    table: dict,
+    selected: list[dict],
+    configs: dict,
+    row_results: dict,
+    fast: bool = False,
+    data: str = "synthetic",
+    results=RESULTS_DIR,
+    figures: bool = True,
+    wall_s_this_call: float | None = None,
+) -> dict:
+    """Write results/<table>.{json,md} (and the figures) from the finished rows' metrics."""
+    table_name, results = table["name"], Path(results).resolve()
+    out_rows = []
     for r in selected:
-        res = run_row(table, r, configs[r["id"]], progress=progress)
-        row_results[r["id"]] = res
+        res = row_results[r["id"]]
         entry = {"row": r["label"], "id": r["id"], "camera_mode": res["camera_mode"]}
         entry.update(flatten(res))
         entry.update(
@@ -370,7 +385,7 @@ def run_table(
         "rows": out_rows,
         "config": {"data": first["data"], "data_meta": meta, "rows": {k: v for k, v in configs.items()}},
         "wall_s": float(sum(r["wall_s"] for r in out_rows)),
-        "wall_s_this_call": time.perf_counter() - t0,
+        "wall_s_this_call": wall_s_this_call,
         "results_dir": str(results),
     }
     results.mkdir(parents=True, exist_ok=True)
@@ -384,6 +399,81 @@ def run_table(
     os.replace(tmp, results / f"{stem}.md")
     _log(f"[{table_name}] wrote {results / (stem + '.md')} and .json")
     return summary
+
+
+def run_table(
+    table_name: str,
+    fast: bool = False,
+    data: str = "synthetic",
+    overrides=None,
+    results=RESULTS_DIR,
+    config_dir=CONFIG_DIR,
+    data_dir=DATA_DIR,
+    rows=None,
+    figures: bool = True,
+    progress: bool = True,
+) -> dict:
+    """Run (or resume) every row of one table, one after the other; write results/<table>.{json,md} and figures."""
+    plan = plan_table(table_name, fast, data, overrides, results, config_dir, data_dir, rows)
+    return run_sequential(plan, fast, data, results, figures, progress)
+
+
+def run_sequential(plan, fast: bool, data: str, results, figures: bool, progress: bool = True) -> dict:
+    """The rows of one planned table one after the other (progress bars on), then the table."""
+    t0 = time.perf_counter()
+    table, selected, configs = plan
+    row_results = {r["id"]: run_row(table, r, configs[r["id"]], progress=progress) for r in selected}
+    return write_table(table, selected, configs, row_results, fast, data, results, figures, time.perf_counter() - t0)
+
+
+def _row_cost(cfg: dict) -> float:
+    """A rough relative cost of training a row, to start the longest rows first under --jobs:
+    the steps, twice over for a ray-surface row (softmax projection) than for an analytic camera."""
+    mode = cfg["model"]["camera_mode"]
+    return float(cfg["train"]["steps"]) * (1.0 if mode in _PINHOLE_MODES or mode == "oracle" else 2.0)
+
+
+def _worker_init(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def run_parallel(plans: list, jobs: int, fast: bool, data: str, results, figures: bool) -> list[str]:
+    """``--jobs N``: the rows of all planned tables in N worker processes (longest first), each with
+    cores // N torch threads; a table is written as soon as its last row is done. On a small CPU two
+    one-thread rows at a time finish sooner than one two-thread row after the other (small images,
+    batch 4: one training step does not keep two threads busy). Returns the failed rows' messages."""
+    import concurrent.futures as cf
+    import multiprocessing
+
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    by_name = {t["name"]: (t, sel, cfgs) for t, sel, cfgs in plans}
+    work = [(t["name"], r, cfgs[r["id"]]) for t, sel, cfgs in plans for r in sel]
+    work.sort(key=lambda w: -_row_cost(w[2]))  # stable: table order among equal costs
+    pending = {name: {r["id"] for r in sel} for name, (_, sel, _) in by_name.items()}
+    done = {name: {} for name in by_name}
+    failed, t0 = [], time.perf_counter()
+    _log(f"reproduce: {len(work)} rows in {jobs} processes of {threads} thread(s) each")
+    ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch state
+    with cf.ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(threads,)) as pool:
+        futures = {pool.submit(run_row, by_name[name][0], r, cfg, False): (name, r["id"]) for name, r, cfg in work}
+        for n, fut in enumerate(cf.as_completed(futures), 1):
+            name, row_id = futures[fut]
+            try:
+                res = fut.result()
+            except Exception as exc:  # one failed row does not stop the others
+                failed.append(f"[{name}] {row_id}: {exc}".splitlines()[0])
+                _log(f"({n}/{len(work)}) {failed[-1]}")
+                continue
+            done[name][row_id] = res
+            pending[name].discard(row_id)
+            how = "done before" if res.get("skipped") else f"{res['wall_s'] / 60:.1f} min"
+            _log(f"({n}/{len(work)}) [{name}] {row_id}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
+            if not pending[name]:
+                table, sel, cfgs = by_name[name]
+                write_table(table, sel, cfgs, done[name], fast, data, results, figures, time.perf_counter() - t0)
+    return failed
 
 
 def _data_meta(cfg: dict) -> dict:
@@ -610,6 +700,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data-dir", type=Path, default=DATA_DIR, help="where synthetic data is rendered")
     p.add_argument("--configs", type=Path, default=CONFIG_DIR, help="table configs (default configs/tables/)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="rows trained at once, in worker processes of cores/jobs threads each (default 1: one after the other)",
+    )
     p.add_argument("overrides", nargs="*", help="dotted key=value overrides of every row's config, e.g. train.steps=50")
     return p
 
@@ -621,22 +717,26 @@ def main(argv=None) -> int:
         args.rows = [r for r in args.rows if "=" not in r]
     fast = args.fast or os.environ.get("NRS_FAST") == "1"
     tables = TABLES if args.table == "all" else (args.table,)
+    if args.jobs < 1:
+        print(f"error: --jobs: expected a number of processes >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
     try:
-        for name in tables:
-            run_table(
-                name,
-                fast=fast,
-                data=args.data,
-                overrides=args.overrides,
-                results=args.results,
-                config_dir=args.configs,
-                data_dir=args.data_dir,
-                rows=args.rows,
-                figures=not args.no_figures,
-            )
+        plans = [
+            plan_table(name, fast, args.data, args.overrides, args.results, args.configs, args.data_dir, args.rows)
+            for name in tables
+        ]
+        if args.jobs == 1:
+            for plan in plans:
+                run_sequential(plan, fast, args.data, args.results, not args.no_figures)
+        else:
+            failed = run_parallel(plans, args.jobs, fast, args.data, args.results, not args.no_figures)
+            if failed:
+                raise ReproduceError(f"{len(failed)} row(s) failed, first: {failed[0]}")
     except ReproduceError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    _log(f"reproduce: {', '.join(tables)} in {(time.perf_counter() - t0) / 60:.1f} min")
     for name in tables:
         print(args.results / f"{name}.md")
     return 0

@@ -230,3 +230,34 @@ def test_pinhole_rows_ignore_the_ray_surface_settings():
     changed = json.loads(json.dumps(ray))
     changed["model"]["mask_candidates"] = not ray["model"]["mask_candidates"]
     assert reproduce._hash_config(changed) != reproduce._hash_config(ray)
+
+
+def test_jobs_train_rows_of_two_tables_in_worker_processes(tmp_path, capsys, monkeypatch):
+    """--jobs 2: the rows of both tables run in two worker processes; each table is written, and a
+    second call finds every row done (the same hash as a sequential run would give)."""
+    monkeypatch.delenv("NRS_FAST", raising=False)
+    results, data = tmp_path / "results", tmp_path / "data"
+    argv = ["--table", "all", "--rows", "pinhole_dummy", "--jobs", "2", "--results", str(results),
+            "--data-dir", str(data), "--no-figures"]
+    # every table has a pinhole_dummy row except the pinhole table: --rows must name rows of each table
+    assert reproduce.main(argv) == 2
+    assert "--rows: expected ids among" in capsys.readouterr().err
+    assert not results.exists()  # the bad row list is caught before anything is trained
+
+    tables = ["fisheye", "dashcam"]
+    plans = [reproduce.plan_table(t, overrides=TINY, results=results, data_dir=data, rows=["pinhole_dummy"])
+             for t in tables]
+    assert reproduce.run_parallel(plans, 2, False, "synthetic", results, False) == []
+    err = capsys.readouterr().err
+    assert "2 rows in 2 processes" in err and "(2/2)" in err
+    for t in tables:
+        summary = json.loads((results / f"{t}.json").read_text())
+        assert [r["id"] for r in summary["rows"]] == ["pinhole_dummy"] and summary["rows"][0]["steps"] == 2
+        assert (results / f"{t}.md").is_file()
+    # what the workers wrote is what a sequential call expects: nothing left to train
+    for plan in plans:
+        reproduce.run_sequential(plan, False, "synthetic", results, False, progress=False)
+    err = capsys.readouterr().err
+    assert err.count("done before, skipped") == 2 and "training" not in err
+    assert reproduce.main(["--jobs", "0"]) == 2
+    assert "--jobs: expected a number of processes >= 1, got 0" in capsys.readouterr().err

@@ -3,7 +3,7 @@
 # config: `python -m nrs_lite train --config configs/tables/fisheye/<row>.yaml` trains that row alone).
 title: "Table 2 - fisheye camera: pinhole model vs neural ray surface"
 paper_source: "Table 2 of the paper: Multi-FOV fisheye sequence, NRS-ResNet, up to 80 m"
-columns: ["abs_rel", "sq_rel", "rmse", "a1", "rays_mean_deg"]   # metrics shown in results/fisheye.md (every metric goes to the json)
+columns: ["abs_rel", "sq_rel", "rmse", "a1", "rays_mean_deg", "rays_median_deg", "ray_cv", "snippet_ate_mean"]   # metrics shown in results/fisheye.md (every metric goes to the json)
 rows:                  # in table order; paper: the paper's numbers for that row, or null
   - id: pinhole_dummy
     label: "Pinhole (dummy K)"
@@ -13,6 +13,10 @@ rows:                  # in table order; paper: the paper's numbers for that row
     label: "NRS RS-L (dummy template + residual)"
     paper: {"abs_rel": 0.225, "sq_rel": 1.165, "rmse": 4.848, "a1": 0.593}
     paper_row: "Table 2, NRS-ResNet"
+  - id: nrs_radial
+    label: "NRS, learned radial camera + ray kernel ramp (experimental, not the paper's recipe)"
+    paper: {"abs_rel": 0.225, "sq_rel": 1.165, "rmse": 4.848, "a1": 0.593}
+    paper_row: "Table 2, NRS-ResNet (the paper's free ray surface; this row learns a radial one)"
   - id: oracle
     label: "Oracle (true fisheye camera)"
     paper: null

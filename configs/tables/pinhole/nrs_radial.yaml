@@ -1,0 +1,33 @@
+# Table 1 (pinhole camera), row "NRS, learned radial camera": camera_mode nrs_dummy with the
+# experimental recipe of README "Learning the ray surface" (late update), NOT the paper's: one learned
+# radially symmetric central camera (model.RadialRays, 18 numbers) instead of the per-frame ray
+# decoder, its rays at 100x the learning rate, learned first through a 2-pitch ray kernel that ramps
+# to the joint projection's 1 pitch over 30-50 % of training, every lr x0.1 from 80 %.
+out: results/pinhole/nrs_radial/run
+data:
+  root: data/synthetic/tables/pinhole_64x96_t160_v24_s0_pan8_nod3   # the folder reproduce derives from data.synthetic
+  val_sequence: val             # the held-out drive, evaluated by the reproduction
+  synthetic:
+    camera: pinhole
+    size: [64, 96]
+    train_frames: 160
+    val_frames: 24
+    seed: 0
+    pan_deg: 8.0
+    nod_deg: 3.0
+model:
+  camera_mode: nrs_dummy
+  ray_residual: radial
+train:
+  steps: 1000
+  checkpoint_every: 100
+  progress: true
+  ray_lr_scale: 100
+  lr_decay_at: 0.8
+schedules:
+  lambda_r:
+    start: 0.0
+    end: 1.0
+    begin_fraction: 0.25
+    end_fraction: 0.3
+  ray_temperature_pitches: {start: 2, end: 1, begin_fraction: 0.3, end_fraction: 0.5}
