@@ -12,8 +12,8 @@ per kernel width (pitches of the true surface): the median distance, and the mea
 
 Measured (``--pairs 10``): the interior is unbiased to 0.01-0.03 px (median 0.007 px at 1 pitch,
 0.034 at 2), the image circle's last pixels (29-32 px from the centre) are pulled 0.32 px (1 pitch)
-/ 0.99 px (2 pitches) inwards, where the candidate mask cuts the kernel (README "Learning the ray
-surface", late update).
+/ 0.99 px (2 pitches) inwards, where the candidate mask cuts the kernel
+(docs/learning_the_ray_surface.md, late update).
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ model:
                          # (experimental: on the fast fisheye table it moved the rays 37 -> 29-33 deg from the
                          # truth but pose then failed, abs rel 0.90-1.07 vs the decoder's 0.43);
                          # radial = one learned radially symmetric central camera (model.RadialRays: centre, pixel
-                         # aspect, polar angle theta(rho) on knots; experimental, README "Learning the ray surface")
+                         # aspect, polar angle theta(rho) on knots; experimental, docs/learning_the_ray_surface.md)
   ray_grid_cell: 8       # grid cell in pixels (ray_residual: grid)
   ray_radial_knots: null # knots of the polar-angle profile theta(rho) (ray_residual: radial); null = 16
   ray_radial_center: null  # ray_residual: radial: null / learned = the centre is learned too; template = held at the
@@ -55,7 +55,7 @@ model:
                          # template camera sees each point (NRSModel.window_center; 14-17% of the fisheye drive's
                          # true matches lie > 5 px from it); surface = where the ray surface itself sees it
                          # (projection.surface_center: coarse full search + Gauss-Newton, sub-pixel at the true rays;
-                         # experimental: no better in the joint runs measured so far, README "Learning the ray surface")
+                         # experimental: no better in the joint runs measured so far, docs/learning_the_ray_surface.md)
   mask_candidates: true  # ray surfaces: context pixels outside the data's valid.npy (a fisheye's image circle, a
                          # mirror mask) are no candidates of eq. 10 (before 2026-12-15 only the loss's target pixels were masked).
                          # Measured: fisheye unchanged; catadioptric depth 0.41 vs 0.44 but snippet ATE 0.09 vs 0.077 (README)
@@ -99,7 +99,7 @@ schedules:
                          # over the pixels the loss uses, per item); template (or null) = the template's, fixed at
                          # the start (before 2026-12-15). A 190 deg fisheye's pitch is 2.7x the dummy template's: with
                          # `template` its kernel is 0.36 true pitches, and with the true rays held fixed depth reached
-                         # abs rel 0.403 instead of 0.272 (the analytic oracle: 0.302), README "Learning the ray surface"
+                         # abs rel 0.403 instead of 0.272 (the analytic oracle: 0.302), docs/learning_the_ray_surface.md
   window:                # k x k search window of the patch-based association (odd; null = full image)
     start: 11            # the paper: 41 at 192x640 on the half-resolution ray surface. Windows are centred on
     end: 11              # the template's flow (NRSModel.window_center), so 11 pixels (+-5) only have to cover
@@ -112,7 +112,7 @@ schedules:
                          # null = one joint projection (the paper). With TRUE depth and pose a 2-3 pitch kernel
                          # learns the fisheye rays to a ~3 deg median in 400 steps, 1 pitch to 7 (bench/ray_learning.py)
                          # In joint training from the true camera, though, a 2-pitch ray branch runs away (85 deg in
-                         # 100 steps) where the joint projection stays within 2.5 deg (README "Learning the ray surface")
+                         # 100 steps) where the joint projection stays within 2.5 deg (docs/learning_the_ray_surface.md)
                          # A dict {start, end, begin_fraction, end_fraction} ramps the width (linear); where it equals
                          # `temperature`'s width the loss is the joint projection again (computed once). Ramped
                          # 2 -> 1 pitch over 30-50 % (radial rays, lr x100) the rays no longer run away: 3.4 deg at

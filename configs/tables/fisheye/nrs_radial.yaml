@@ -1,5 +1,5 @@
 # Fisheye table (Table 2 analogue), row "NRS, learned radial camera": camera_mode nrs_dummy with the
-# experimental recipe of README "Learning the ray surface" (late update), NOT the paper's: one learned
+# experimental recipe of docs/learning_the_ray_surface.md (late update), NOT the paper's: one learned
 # radially symmetric central camera (model.RadialRays, 18 numbers) instead of the per-frame ray
 # decoder, its rays at 100x the learning rate, learned first through a 2-pitch ray kernel that ramps
 # to the joint projection's 1 pitch over 30-50 % of training, every lr x0.1 from 80 %.
