@@ -428,7 +428,7 @@ def run_sequential(plan, fast: bool, data: str, results, figures: bool, progress
 
 def _row_cost(cfg: dict) -> float:
     """A rough relative cost of training a row, to start the longest rows first under --jobs:
-    the steps, twice over for a ray-surface row (softmax projection) than for an analytic camera."""
+    the steps, counted twice for a ray-surface row (softmax projection), once for an analytic camera."""
     mode = cfg["model"]["camera_mode"]
     return float(cfg["train"]["steps"]) * (1.0 if mode in _PINHOLE_MODES or mode == "oracle" else 2.0)
 
@@ -458,21 +458,26 @@ def run_parallel(plans: list, jobs: int, fast: bool, data: str, results, figures
     ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch state
     with cf.ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(threads,)) as pool:
         futures = {pool.submit(run_row, by_name[name][0], r, cfg, False): (name, r["id"]) for name, r, cfg in work}
-        for n, fut in enumerate(cf.as_completed(futures), 1):
-            name, row_id = futures[fut]
-            try:
-                res = fut.result()
-            except Exception as exc:  # one failed row does not stop the others
-                failed.append(f"[{name}] {row_id}: {exc}".splitlines()[0])
-                _log(f"({n}/{len(work)}) {failed[-1]}")
-                continue
-            done[name][row_id] = res
-            pending[name].discard(row_id)
-            how = "done before" if res.get("skipped") else f"{res['wall_s'] / 60:.1f} min"
-            _log(f"({n}/{len(work)}) [{name}] {row_id}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
-            if not pending[name]:
-                table, sel, cfgs = by_name[name]
-                write_table(table, sel, cfgs, done[name], fast, data, results, figures, time.perf_counter() - t0)
+        try:
+            for n, fut in enumerate(cf.as_completed(futures), 1):
+                name, row_id = futures[fut]
+                try:
+                    res = fut.result()
+                except Exception as exc:  # one failed row does not stop the others
+                    failed.append(f"[{name}] {row_id}: {exc}".splitlines()[0])
+                    _log(f"({n}/{len(work)}) {failed[-1]}")
+                    continue
+                done[name][row_id] = res
+                pending[name].discard(row_id)
+                how = "done before" if res.get("skipped") else f"{res['wall_s'] / 60:.1f} min"
+                _log(f"({n}/{len(work)}) [{name}] {row_id}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
+                if not pending[name]:
+                    table, sel, cfgs = by_name[name]
+                    write_table(table, sel, cfgs, done[name], fast, data, results, figures, time.perf_counter() - t0)
+        except KeyboardInterrupt:  # Ctrl-C reaches the workers too; rows not started yet are dropped
+            pool.shutdown(wait=False, cancel_futures=True)
+            _log("reproduce: interrupted; finished rows are kept, a rerun resumes the others from their checkpoints")
+            raise
     return failed
 
 

@@ -233,8 +233,9 @@ def test_pinhole_rows_ignore_the_ray_surface_settings():
 
 
 def test_jobs_train_rows_of_two_tables_in_worker_processes(tmp_path, capsys, monkeypatch):
-    """--jobs 2: the rows of both tables run in two worker processes; each table is written, and a
-    second call finds every row done (the same hash as a sequential run would give)."""
+    """--jobs 2: the rows of two tables run in two worker processes; a failed row leaves the other
+    table written and its own checkpoint for a rerun; what the workers wrote is what a sequential
+    call expects (the same hash: nothing is retrained)."""
     monkeypatch.delenv("NRS_FAST", raising=False)
     results, data = tmp_path / "results", tmp_path / "data"
     argv = ["--table", "all", "--rows", "pinhole_dummy", "--jobs", "2", "--results", str(results),
@@ -243,21 +244,24 @@ def test_jobs_train_rows_of_two_tables_in_worker_processes(tmp_path, capsys, mon
     assert reproduce.main(argv) == 2
     assert "--rows: expected ids among" in capsys.readouterr().err
     assert not results.exists()  # the bad row list is caught before anything is trained
-
-    tables = ["fisheye", "dashcam"]
-    plans = [reproduce.plan_table(t, overrides=TINY, results=results, data_dir=data, rows=["pinhole_dummy"])
-             for t in tables]
-    assert reproduce.run_parallel(plans, 2, False, "synthetic", results, False) == []
-    err = capsys.readouterr().err
-    assert "2 rows in 2 processes" in err and "(2/2)" in err
-    for t in tables:
-        summary = json.loads((results / f"{t}.json").read_text())
-        assert [r["id"] for r in summary["rows"]] == ["pinhole_dummy"] and summary["rows"][0]["steps"] == 2
-        assert (results / f"{t}.md").is_file()
-    # what the workers wrote is what a sequential call expects: nothing left to train
-    for plan in plans:
-        reproduce.run_sequential(plan, False, "synthetic", results, False, progress=False)
-    err = capsys.readouterr().err
-    assert err.count("done before, skipped") == 2 and "training" not in err
     assert reproduce.main(["--jobs", "0"]) == 2
     assert "--jobs: expected a number of processes >= 1, got 0" in capsys.readouterr().err
+
+    def plan(table, extra=()):
+        return reproduce.plan_table(table, overrides=TINY + list(extra), results=results, data_dir=data,
+                                    rows=["pinhole_dummy"])
+
+    failed = reproduce.run_parallel([plan("fisheye"), plan("dashcam", ["train.stop_after=1"])], 2, False,
+                                    "synthetic", results, False)
+    assert len(failed) == 1 and failed[0].startswith("[dashcam] pinhole_dummy:") and "rerun to resume" in failed[0]
+    assert "2 rows in 2 processes" in capsys.readouterr().err
+    summary = json.loads((results / "fisheye.json").read_text())
+    assert [r["id"] for r in summary["rows"]] == ["pinhole_dummy"] and summary["rows"][0]["steps"] == 2
+    assert (results / "fisheye.md").is_file() and not (results / "dashcam.json").exists()
+    assert (results / "dashcam" / "pinhole_dummy" / "run" / "checkpoint.pt").is_file()
+
+    for table in ("fisheye", "dashcam"):
+        reproduce.run_sequential(plan(table), False, "synthetic", results, False, progress=False)
+    err = capsys.readouterr().err
+    assert "fisheye] pinhole_dummy: done before, skipped" in err and "dashcam] pinhole_dummy: resuming" in err
+    assert json.loads((results / "dashcam.json").read_text())["rows"][0]["steps"] == 2
