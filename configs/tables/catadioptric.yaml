@@ -14,7 +14,7 @@ rows:                  # in table order; paper: the paper's numbers for that row
     paper: {"snippet_ate_mean": 0.035}
     paper_row: "Sec. 4.3, NRS-ResNet on OmniCam"
   - id: nrs_radial
-    label: "NRS, learned radial camera + ray kernel ramp (experimental, not the paper's recipe)"
+    label: "NRS, learned radial camera (experimental)"
     paper: {"snippet_ate_mean": 0.035}
     paper_row: "Sec. 4.3, NRS-ResNet on OmniCam (the paper's free ray surface; this row learns a radial one)"
 fast:                  # dotted overrides of every row's config under --fast (and NRS_FAST=1)

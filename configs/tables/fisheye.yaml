@@ -14,7 +14,7 @@ rows:                  # in table order; paper: the paper's numbers for that row
     paper: {"abs_rel": 0.225, "sq_rel": 1.165, "rmse": 4.848, "a1": 0.593}
     paper_row: "Table 2, NRS-ResNet"
   - id: nrs_radial
-    label: "NRS, learned radial camera + ray kernel ramp (experimental, not the paper's recipe)"
+    label: "NRS, learned radial camera (experimental)"
     paper: {"abs_rel": 0.225, "sq_rel": 1.165, "rmse": 4.848, "a1": 0.593}
     paper_row: "Table 2, NRS-ResNet (the paper's free ray surface; this row learns a radial one)"
   - id: oracle

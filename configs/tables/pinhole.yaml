@@ -18,7 +18,7 @@ rows:                  # in table order; paper: the paper's numbers for that row
     paper: {"abs_rel": 0.134, "sq_rel": 0.952, "rmse": 5.263, "a1": 0.832}
     paper_row: "Table 1, NRS-ResNet RS-L"
   - id: nrs_radial
-    label: "NRS RS-L, learned radial camera + ray kernel ramp (experimental, not the paper's recipe)"
+    label: "NRS RS-L, learned radial camera (experimental)"
     paper: {"abs_rel": 0.134, "sq_rel": 0.952, "rmse": 5.263, "a1": 0.832}
     paper_row: "Table 1, NRS-ResNet RS-L (the paper's free ray surface; this row learns a radial one)"
   - id: pinhole_learned
