@@ -439,45 +439,52 @@ def _worker_init(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
+def _row_job(job):
+    """One ``--jobs`` task in a worker process: (table name, row id, metrics or None, error or None)."""
+    table, row, cfg = job
+    try:
+        return table["name"], row["id"], run_row(table, row, cfg, progress=False), None
+    except Exception as exc:  # one failed row does not stop the others; its message goes back
+        return table["name"], row["id"], None, (str(exc).splitlines() or [type(exc).__name__])[0]
+
+
 def run_parallel(plans: list, jobs: int, fast: bool, data: str, results, figures: bool) -> list[str]:
     """``--jobs N``: the rows of all planned tables in N worker processes (longest first), each with
-    cores // N torch threads; a table is written as soon as its last row is done. On a small CPU two
-    one-thread rows at a time finish sooner than one two-thread row after the other (small images,
-    batch 4: one training step does not keep two threads busy). Returns the failed rows' messages."""
-    import concurrent.futures as cf
+    cores // N torch threads and a fresh process per row; a table is written as soon as its last
+    row is done. On a small CPU two one-thread rows at a time finish sooner than one two-thread row
+    after the other (small images, batch 4: one training step does not keep two threads busy).
+    Ctrl-C stops every worker at once (checkpoints are written atomically, so a rerun resumes).
+    Returns the failed rows' one-line messages."""
     import multiprocessing
 
     threads = max(1, (os.cpu_count() or 1) // jobs)
     by_name = {t["name"]: (t, sel, cfgs) for t, sel, cfgs in plans}
-    work = [(t["name"], r, cfgs[r["id"]]) for t, sel, cfgs in plans for r in sel]
+    work = [(t, r, cfgs[r["id"]]) for t, sel, cfgs in plans for r in sel]
     work.sort(key=lambda w: -_row_cost(w[2]))  # stable: table order among equal costs
     pending = {name: {r["id"] for r in sel} for name, (_, sel, _) in by_name.items()}
     done = {name: {} for name in by_name}
     failed, t0 = [], time.perf_counter()
     _log(f"reproduce: {len(work)} rows in {jobs} processes of {threads} thread(s) each")
     ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch state
-    with cf.ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(threads,)) as pool:
-        futures = {pool.submit(run_row, by_name[name][0], r, cfg, False): (name, r["id"]) for name, r, cfg in work}
-        try:
-            for n, fut in enumerate(cf.as_completed(futures), 1):
-                name, row_id = futures[fut]
-                try:
-                    res = fut.result()
-                except Exception as exc:  # one failed row does not stop the others
-                    failed.append(f"[{name}] {row_id}: {exc}".splitlines()[0])
-                    _log(f"({n}/{len(work)}) {failed[-1]}")
-                    continue
-                done[name][row_id] = res
-                pending[name].discard(row_id)
-                how = "done before" if res.get("skipped") else f"{res['wall_s'] / 60:.1f} min"
-                _log(f"({n}/{len(work)}) [{name}] {row_id}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
-                if not pending[name]:
-                    table, sel, cfgs = by_name[name]
-                    write_table(table, sel, cfgs, done[name], fast, data, results, figures, time.perf_counter() - t0)
-        except KeyboardInterrupt:  # Ctrl-C reaches the workers too; rows not started yet are dropped
-            pool.shutdown(wait=False, cancel_futures=True)
-            _log("reproduce: interrupted; finished rows are kept, a rerun resumes the others from their checkpoints")
-            raise
+    pool = ctx.Pool(jobs, initializer=_worker_init, initargs=(threads,), maxtasksperchild=1)
+    try:
+        for n, (name, row_id, res, error) in enumerate(pool.imap_unordered(_row_job, work), 1):
+            if error is not None:
+                prefix = f"[{name}] {row_id}"  # run_row's own errors name the row already
+                failed.append(error if error.startswith(prefix) else f"{prefix}: {error}")
+                _log(f"({n}/{len(work)}) {failed[-1]}")
+                continue
+            done[name][row_id] = res
+            pending[name].discard(row_id)
+            how = "done before" if res.get("skipped") else f"{res['wall_s'] / 60:.1f} min"
+            _log(f"({n}/{len(work)}) [{name}] {row_id}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
+            if not pending[name]:
+                table, sel, cfgs = by_name[name]
+                write_table(table, sel, cfgs, done[name], fast, data, results, figures, time.perf_counter() - t0)
+        pool.close()
+    finally:
+        pool.terminate()  # after close(): the idle workers; after Ctrl-C: every worker, mid-row
+        pool.join()
     return failed
 
 
@@ -741,6 +748,9 @@ def main(argv=None) -> int:
     except ReproduceError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted (a rerun skips the finished rows and resumes the others)", file=sys.stderr)
+        return 130
     _log(f"reproduce: {', '.join(tables)} in {(time.perf_counter() - t0) / 60:.1f} min")
     for name in tables:
         print(args.results / f"{name}.md")
