@@ -39,7 +39,7 @@ def main() -> None:
         tmp = Path(tmp)
         data = tmp / "data"
         plan = reproduce.plan_table(args.table, True, "synthetic", overrides, tmp / "warm", data_dir=data, rows=args.rows)
-        first = plan[2][args.rows[0]]
+        first = plan.configs[args.rows[0]]
         train.generate_synthetic(first["data"]["root"], first["data"]["synthetic"])  # not timed
 
         walls = {}

@@ -42,6 +42,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import yaml
@@ -312,6 +313,17 @@ def flatten(result: dict) -> dict:
     return out
 
 
+class Plan(NamedTuple):
+    """One table ready to run: its spec, the selected rows, each row's full config, and how it runs."""
+
+    table: dict
+    rows: list
+    configs: dict
+    fast: bool
+    data: str
+    results: Path
+
+
 def plan_table(
     table_name: str,
     fast: bool = False,
@@ -321,7 +333,7 @@ def plan_table(
     config_dir=CONFIG_DIR,
     data_dir=DATA_DIR,
     rows=None,
-) -> tuple[dict, list[dict], dict]:
+) -> Plan:
     """The table spec, its selected rows and each row's full training config (nothing is run)."""
     results, data_dir = Path(results).resolve(), Path(data_dir).resolve()  # absolute paths in the json
     table = load_table(table_name, config_dir)
@@ -340,22 +352,13 @@ def plan_table(
         known = [r["id"] for r in table["rows"]]
         raise ReproduceError(f"--rows: expected ids among {known}, got {list(rows)}")
     configs = {r["id"]: row_config(table, r, fast, data, overrides or [], results, data_dir) for r in selected}
-    return table, selected, configs
+    return Plan(table, selected, configs, fast, data, results)
 
 
-def write_table(
-    table: dict,
-    selected: list[dict],
-    configs: dict,
-    row_results: dict,
-    fast: bool = False,
-    data: str = "synthetic",
-    results=RESULTS_DIR,
-    figures: bool = True,
-    wall_s_this_call: float | None = None,
-) -> dict:
+def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this_call: float | None = None) -> dict:
     """Write results/<table>.{json,md} (and the figures) from the finished rows' metrics."""
-    table_name, results = table["name"], Path(results).resolve()
+    table, selected, configs, fast, data, results = plan
+    table_name = table["name"]
     out_rows = []
     for r in selected:
         res = row_results[r["id"]]
@@ -401,29 +404,17 @@ def write_table(
     return summary
 
 
-def run_table(
-    table_name: str,
-    fast: bool = False,
-    data: str = "synthetic",
-    overrides=None,
-    results=RESULTS_DIR,
-    config_dir=CONFIG_DIR,
-    data_dir=DATA_DIR,
-    rows=None,
-    figures: bool = True,
-    progress: bool = True,
-) -> dict:
-    """Run (or resume) every row of one table, one after the other; write results/<table>.{json,md} and figures."""
-    plan = plan_table(table_name, fast, data, overrides, results, config_dir, data_dir, rows)
-    return run_sequential(plan, fast, data, results, figures, progress)
+def run_table(table_name: str, figures: bool = True, progress: bool = True, **plan_args) -> dict:
+    """Run (or resume) every row of one table, one after the other; write results/<table>.{json,md}
+    and figures. ``plan_args``: those of :func:`plan_table` (fast, data, overrides, results, ...)."""
+    return run_sequential(plan_table(table_name, **plan_args), figures, progress)
 
 
-def run_sequential(plan, fast: bool, data: str, results, figures: bool, progress: bool = True) -> dict:
+def run_sequential(plan: Plan, figures: bool = True, progress: bool = True) -> dict:
     """The rows of one planned table one after the other (progress bars on), then the table."""
     t0 = time.perf_counter()
-    table, selected, configs = plan
-    row_results = {r["id"]: run_row(table, r, configs[r["id"]], progress=progress) for r in selected}
-    return write_table(table, selected, configs, row_results, fast, data, results, figures, time.perf_counter() - t0)
+    row_results = {r["id"]: run_row(plan.table, r, plan.configs[r["id"]], progress=progress) for r in plan.rows}
+    return write_table(plan, row_results, figures, time.perf_counter() - t0)
 
 
 def _row_cost(cfg: dict) -> float:
@@ -448,7 +439,7 @@ def _row_job(job):
         return table["name"], row["id"], None, (str(exc).splitlines() or [type(exc).__name__])[0]
 
 
-def run_parallel(plans: list, jobs: int, fast: bool, data: str, results, figures: bool) -> list[str]:
+def run_parallel(plans: list[Plan], jobs: int, figures: bool = True) -> list[str]:
     """``--jobs N``: the rows of all planned tables in N worker processes (longest first), each with
     cores // N torch threads and a fresh process per row; a table is written as soon as its last
     row is done. On a small CPU two one-thread rows at a time finish sooner than one two-thread row
@@ -458,10 +449,10 @@ def run_parallel(plans: list, jobs: int, fast: bool, data: str, results, figures
     import multiprocessing
 
     threads = max(1, (os.cpu_count() or 1) // jobs)
-    by_name = {t["name"]: (t, sel, cfgs) for t, sel, cfgs in plans}
-    work = [(t, r, cfgs[r["id"]]) for t, sel, cfgs in plans for r in sel]
+    by_name = {plan.table["name"]: plan for plan in plans}
+    work = [(plan.table, r, plan.configs[r["id"]]) for plan in plans for r in plan.rows]
     work.sort(key=lambda w: -_row_cost(w[2]))  # stable: table order among equal costs
-    pending = {name: {r["id"] for r in sel} for name, (_, sel, _) in by_name.items()}
+    pending = {name: {r["id"] for r in plan.rows} for name, plan in by_name.items()}
     done = {name: {} for name in by_name}
     failed, t0 = [], time.perf_counter()
     _log(f"reproduce: {len(work)} rows in {jobs} processes of {threads} thread(s) each")
@@ -479,8 +470,7 @@ def run_parallel(plans: list, jobs: int, fast: bool, data: str, results, figures
             how = "done before" if res.get("skipped") else f"{res['wall_s'] / 60:.1f} min"
             _log(f"({n}/{len(work)}) [{name}] {row_id}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
             if not pending[name]:
-                table, sel, cfgs = by_name[name]
-                write_table(table, sel, cfgs, done[name], fast, data, results, figures, time.perf_counter() - t0)
+                write_table(by_name[name], done[name], figures, time.perf_counter() - t0)
         pool.close()
     finally:
         pool.terminate()  # after close(): the idle workers; after Ctrl-C: every worker, mid-row
@@ -740,9 +730,9 @@ def main(argv=None) -> int:
         ]
         if args.jobs == 1:
             for plan in plans:
-                run_sequential(plan, fast, args.data, args.results, not args.no_figures)
+                run_sequential(plan, not args.no_figures)
         else:
-            failed = run_parallel(plans, args.jobs, fast, args.data, args.results, not args.no_figures)
+            failed = run_parallel(plans, args.jobs, not args.no_figures)
             if failed:
                 raise ReproduceError(f"{len(failed)} row(s) failed, first: {failed[0]}")
     except ReproduceError as exc:

@@ -251,8 +251,7 @@ def test_jobs_train_rows_of_two_tables_in_worker_processes(tmp_path, capsys, mon
         return reproduce.plan_table(table, overrides=TINY + list(extra), results=results, data_dir=data,
                                     rows=["pinhole_dummy"])
 
-    failed = reproduce.run_parallel([plan("fisheye"), plan("dashcam", ["train.stop_after=1"])], 2, False,
-                                    "synthetic", results, False)
+    failed = reproduce.run_parallel([plan("fisheye"), plan("dashcam", ["train.stop_after=1"])], 2, figures=False)
     assert len(failed) == 1 and failed[0].startswith("[dashcam] pinhole_dummy:") and "rerun to resume" in failed[0]
     assert "2 rows in 2 processes" in capsys.readouterr().err
     summary = json.loads((results / "fisheye.json").read_text())
@@ -261,7 +260,7 @@ def test_jobs_train_rows_of_two_tables_in_worker_processes(tmp_path, capsys, mon
     assert (results / "dashcam" / "pinhole_dummy" / "run" / "checkpoint.pt").is_file()
 
     for table in ("fisheye", "dashcam"):
-        reproduce.run_sequential(plan(table), False, "synthetic", results, False, progress=False)
+        reproduce.run_sequential(plan(table), figures=False, progress=False)
     err = capsys.readouterr().err
     assert "fisheye] pinhole_dummy: done before, skipped" in err and "dashcam] pinhole_dummy: resuming" in err
     assert json.loads((results / "dashcam.json").read_text())["rows"][0]["steps"] == 2
