@@ -1,7 +1,7 @@
 """Reproduce the paper's tables at CPU scale on the synthetic street (or on prepared real data).
 
 ``python -m nrs_lite reproduce [--fast] [--table pinhole|fisheye|catadioptric|underwater|dashcam|all]
-[--data synthetic|real] [--rows id ...] [--jobs N] [key=value ...]``
+[--data synthetic|real] [--rows id ...] [--jobs N] [--seeds N] [key=value ...]``
 
 Each table is ``configs/tables/<table>.yaml`` (title, the paper's numbers per row, the metrics to
 show, the ``--fast`` overrides) plus one plain training config per row,
@@ -22,6 +22,8 @@ is skipped; an interrupted row resumes from its checkpoint (``results/<table>/<r
 ``--fast`` rows live in ``<row>-fast`` folders, so a fast demo never overwrites a full run.
 ``--jobs N`` trains N rows at once (of any of the selected tables), each in its own process with
 cores/N threads, longest rows first; a table is written when its last row is done.
+``--seeds N`` trains every row with N training seeds (``<row>-seed<k>`` folders beside the first)
+and shows the mean ± standard deviation: single runs of these small models differ a lot between seeds.
 Under ``NRS_FAST=1`` (tests, notebooks) ``--fast`` is implied.
 
 These are *not* the paper's experiments: the paper trains a ResNet18/PackNet for 20 epochs on
@@ -221,6 +223,7 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     from nrs_lite import train
 
     run_dir = Path(cfg["out"])
+    tag = row.get("tag", row["id"])  # "nrs_dummy", or "nrs_dummy seed 1" for a row's later seeds
     row_dir = run_dir.parent
     key = _hash_config(cfg)
     same = {key, _hash_config(cfg, legacy=True)}  # rows finished before the hash named folders alone
@@ -231,7 +234,7 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
         if done["config_hash"] != key:  # migrate: from now on the row survives a moved checkout
             done["config_hash"] = key
             evaluation.write_json(row_dir / "metrics.json", done)
-        _log(f"[{table['name']}] {row['id']}: done before, skipped ({row_dir / 'metrics.json'})")
+        _log(f"[{table['name']}] {tag}: done before, skipped ({row_dir / 'metrics.json'})")
         done["skipped"] = True
         return done
     if (
@@ -239,7 +242,7 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
         and (run_dir / "config_hash").is_file()
         and (run_dir / "config_hash").read_text().strip() not in same
     ):
-        _log(f"[{table['name']}] {row['id']}: config changed, training from scratch")
+        _log(f"[{table['name']}] {tag}: config changed, training from scratch")
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config_hash").write_text(key + "\n")
@@ -251,7 +254,7 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     wall_before = float(wall_file.read_text()) if wall_file.is_file() else 0.0
 
     _log(
-        f"[{table['name']}] {row['id']}: {'resuming' if resume else 'training'} {cfg['model']['camera_mode']} "
+        f"[{table['name']}] {tag}: {'resuming' if resume else 'training'} {cfg['model']['camera_mode']} "
         f"for {cfg['train']['steps']} steps -> {run_dir}"
     )
     t0 = time.perf_counter()
@@ -262,7 +265,7 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     wall_file.write_text(f"{train_wall:.3f}\n")
     if trainer.step < int(cfg["train"]["steps"]):
         raise ReproduceError(
-            f"[{table['name']}] {row['id']}: training stopped at step {trainer.step} "
+            f"[{table['name']}] {tag}: training stopped at step {trainer.step} "
             f"of {cfg['train']['steps']} (train.stop_after?); rerun to resume"
         )
     losses = [r["loss"] for r in trainer.history]
@@ -314,7 +317,8 @@ def flatten(result: dict) -> dict:
 
 
 class Plan(NamedTuple):
-    """One table ready to run: its spec, the selected rows, each row's full config, and how it runs."""
+    """One table ready to run: its spec, the selected rows, each row's full config (its first
+    seed's), how it runs, and how many training seeds each row gets."""
 
     table: dict
     rows: list
@@ -322,6 +326,48 @@ class Plan(NamedTuple):
     fast: bool
     data: str
     results: Path
+    seeds: int = 1
+
+    def runs(self):
+        """(row, config) of every training run: each row once per seed (see :func:`seed_configs`);
+        a row's later seeds carry a ``tag`` ("nrs_dummy seed 1") for the log."""
+        for r in self.rows:
+            for k, cfg in enumerate(seed_configs(self.configs[r["id"]], self.seeds)):
+                yield (r if k == 0 else {**r, "tag": f"{r['id']} seed {cfg['seed']}"}), cfg
+
+
+def seed_configs(cfg: dict, n: int) -> list[dict]:
+    """``n`` training seeds of one row: its own config (``seed`` s, usually 0), then s+1, ... in the
+    folders ``<row>-seed<s+k>`` beside it. Only the training seed changes (initialisation, batch
+    order, augmentation), not the rendered data (``data.synthetic.seed``); the first seed is the
+    plain row, so finished single-seed results count as its first seed."""
+    base, run = int(cfg.get("seed", 0)), Path(cfg["out"])
+    out = [cfg]
+    for s in range(base + 1, base + int(n)):
+        c = copy.deepcopy(cfg)
+        c["seed"] = s
+        c["out"] = str(run.parent.with_name(f"{run.parent.name}-seed{s}") / run.name)
+        out.append(c)
+    return out
+
+
+def aggregate(results: list[dict]) -> dict:
+    """The table entry's numbers of one row from its seeds' metrics.json: with one seed its flat
+    metrics (:func:`flatten`); with several, each number's mean over the seeds, plus ``<name>_std``
+    (the sample standard deviation, ddof=1) and ``<name>_seeds`` (the values, in seed order)."""
+    flats = [flatten(r) for r in results]
+    if len(flats) == 1:
+        return flats[0]
+    out = {}
+    for key in flats[0]:
+        values = [f.get(key) for f in flats]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            out[key] = float(np.mean(values))
+            out[f"{key}_std"] = float(np.std(values, ddof=1))
+            out[f"{key}_seeds"] = [float(v) for v in values]
+        else:
+            out[key] = values[0]
+    return out
 
 
 def plan_table(
@@ -333,8 +379,12 @@ def plan_table(
     config_dir=CONFIG_DIR,
     data_dir=DATA_DIR,
     rows=None,
+    seeds: int = 1,
 ) -> Plan:
-    """The table spec, its selected rows and each row's full training config (nothing is run)."""
+    """The table spec, its selected rows and each row's full training config (nothing is run);
+    ``seeds``: training seeds per row (the table shows their mean and standard deviation)."""
+    if int(seeds) < 1:
+        raise ReproduceError(f"--seeds: expected a number of training seeds >= 1, got {seeds}")
     results, data_dir = Path(results).resolve(), Path(data_dir).resolve()  # absolute paths in the json
     table = load_table(table_name, config_dir)
     selected = [r for r in table["rows"] if rows is None or r["id"] in rows]
@@ -352,23 +402,26 @@ def plan_table(
         known = [r["id"] for r in table["rows"]]
         raise ReproduceError(f"--rows: expected ids among {known}, got {list(rows)}")
     configs = {r["id"]: row_config(table, r, fast, data, overrides or [], results, data_dir) for r in selected}
-    return Plan(table, selected, configs, fast, data, results)
+    return Plan(table, selected, configs, fast, data, results, int(seeds))
 
 
 def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this_call: float | None = None) -> dict:
     """Write results/<table>.{json,md} (and the figures) from the finished rows' metrics."""
-    table, selected, configs, fast, data, results = plan
+    table, selected, configs, fast, data, results = plan[:6]
     table_name = table["name"]
     out_rows = []
     for r in selected:
-        res = row_results[r["id"]]
+        runs = row_results[r["id"]]  # one metrics dict per seed, in seed order
+        runs = runs if isinstance(runs, list) else [runs]
+        res = runs[0]
         entry = {"row": r["label"], "id": r["id"], "camera_mode": res["camera_mode"]}
-        entry.update(flatten(res))
+        entry.update(aggregate(runs))
         entry.update(
             {
+                "seeds": [int(x["config"].get("seed", 0)) for x in runs],
                 "steps": res["steps"],
                 "batch_size": res["batch_size"],
-                "wall_s": res["wall_s"],
+                "wall_s": float(sum(x["wall_s"] for x in runs)),
                 "paper": r.get("paper"),
                 "paper_row": r.get("paper_row"),
             }
@@ -413,7 +466,9 @@ def run_table(table_name: str, figures: bool = True, progress: bool = True, **pl
 def run_sequential(plan: Plan, figures: bool = True, progress: bool = True) -> dict:
     """The rows of one planned table one after the other (progress bars on), then the table."""
     t0 = time.perf_counter()
-    row_results = {r["id"]: run_row(plan.table, r, plan.configs[r["id"]], progress=progress) for r in plan.rows}
+    row_results = {r["id"]: [] for r in plan.rows}
+    for r, cfg in plan.runs():
+        row_results[r["id"]].append(run_row(plan.table, r, cfg, progress=progress))
     return write_table(plan, row_results, figures, time.perf_counter() - t0)
 
 
@@ -431,12 +486,12 @@ def _worker_init(threads: int) -> None:
 
 
 def _row_job(job):
-    """One ``--jobs`` task in a worker process: (table name, row id, metrics or None, error or None)."""
+    """One ``--jobs`` task in a worker process: (table name, row, seed, metrics or None, error or None)."""
     table, row, cfg = job
     try:
-        return table["name"], row["id"], run_row(table, row, cfg, progress=False), None
+        return table["name"], row, cfg["seed"], run_row(table, row, cfg, progress=False), None
     except Exception as exc:  # one failed row does not stop the others; its message goes back
-        return table["name"], row["id"], None, (str(exc).splitlines() or [type(exc).__name__])[0]
+        return table["name"], row, cfg["seed"], None, (str(exc).splitlines() or [type(exc).__name__])[0]
 
 
 def run_parallel(plans: list[Plan], jobs: int, figures: bool = True) -> list[str]:
@@ -450,27 +505,33 @@ def run_parallel(plans: list[Plan], jobs: int, figures: bool = True) -> list[str
 
     threads = max(1, (os.cpu_count() or 1) // jobs)
     by_name = {plan.table["name"]: plan for plan in plans}
-    work = [(plan.table, r, plan.configs[r["id"]]) for plan in plans for r in plan.rows]
+    work = [(plan.table, r, cfg) for plan in plans for r, cfg in plan.runs()]
     work.sort(key=lambda w: -_row_cost(w[2]))  # stable: table order among equal costs
-    pending = {name: {r["id"] for r in plan.rows} for name, plan in by_name.items()}
+    pending = {name: {(r["id"], cfg["seed"]) for r, cfg in plan.runs()} for name, plan in by_name.items()}
     done = {name: {} for name in by_name}
     failed, t0 = [], time.perf_counter()
     _log(f"reproduce: {len(work)} rows in {jobs} processes of {threads} thread(s) each")
     ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch state
     pool = ctx.Pool(jobs, initializer=_worker_init, initargs=(threads,), maxtasksperchild=1)
     try:
-        for n, (name, row_id, res, error) in enumerate(pool.imap_unordered(_row_job, work), 1):
+        for n, (name, row, seed, res, error) in enumerate(pool.imap_unordered(_row_job, work), 1):
+            tag = row.get("tag", row["id"])
             if error is not None:
-                prefix = f"[{name}] {row_id}"  # run_row's own errors name the row already
+                prefix = f"[{name}] {tag}"  # run_row's own errors name the row already
                 failed.append(error if error.startswith(prefix) else f"{prefix}: {error}")
                 _log(f"({n}/{len(work)}) {failed[-1]}")
                 continue
-            done[name][row_id] = res
-            pending[name].discard(row_id)
+            done[name][(row["id"], seed)] = res
+            pending[name].discard((row["id"], seed))
             how = "done before" if res.get("skipped") else f"{res['wall_s'] / 60:.1f} min"
-            _log(f"({n}/{len(work)}) [{name}] {row_id}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
+            _log(f"({n}/{len(work)}) [{name}] {tag}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
             if not pending[name]:
-                write_table(by_name[name], done[name], figures, time.perf_counter() - t0)
+                plan = by_name[name]
+                row_results = {
+                    r["id"]: [done[name][(r["id"], cfg["seed"])] for r2, cfg in plan.runs() if r2["id"] == r["id"]]
+                    for r in plan.rows
+                }
+                write_table(plan, row_results, figures, time.perf_counter() - t0)
         pool.close()
     finally:
         pool.terminate()  # after close(): the idle workers; after Ctrl-C: every worker, mid-row
@@ -507,6 +568,12 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _cell(row: dict, key: str) -> str:
+    """A table cell: the value, or "mean ± std" for a row trained with several seeds."""
+    std = row.get(f"{key}_std")
+    return _fmt(row.get(key)) + (f" ± {_fmt(std)}" if std is not None else "")
+
+
 def render_markdown(summary: dict, figures: bool = True) -> str:
     """results/<table>.md: ours beside the paper's numbers, with the experiment's scale."""
     cols = summary.get("columns") or ["abs_rel", "sq_rel", "rmse", "a1"]
@@ -535,14 +602,21 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         f"- paper: {summary.get('paper_source')}",
         f"- depth: per-image median scaling, up to 80 m, evaluated as `{rows[0].get('depth_kind') if rows else ''}` "
         "(range along the ray); `const. Abs Rel` is a median-scaled constant-depth prediction on the same pixels",
-        "",
     ]
+    seeds = sorted({len(r.get("seeds") or [0]) for r in rows})
+    if seeds != [1]:
+        lines.append(
+            f"- seeds: each row trained with {' or '.join(map(str, seeds))} training seeds (same data); a cell is "
+            "the mean ± the sample standard deviation over them, the per-seed values are in the json "
+            "(`<metric>_seeds`); the wall time counts every seed"
+        )
+    lines.append("")
     head = ["row", "camera_mode"] + [METRIC_NAMES.get(c, c) for c in cols] + ["const. Abs Rel", "steps", "wall (min)"]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "---|" * len(head))
     for r in rows:
-        cells = [r["row"], f"`{r['camera_mode']}`"] + [_fmt(r.get(c)) for c in cols]
-        cells += [_fmt(r.get("abs_rel_constant")), str(r["steps"]), f"{r['wall_s'] / 60:.1f}"]
+        cells = [r["row"], f"`{r['camera_mode']}`"] + [_cell(r, c) for c in cols]
+        cells += [_cell(r, "abs_rel_constant"), str(r["steps"]), f"{r['wall_s'] / 60:.1f}"]
         lines.append("| " + " | ".join(cells) + " |")
         if r.get("paper"):
             cells = [f"*paper: {r.get('paper_row') or r['row']}*", ""] + [_fmt(r["paper"].get(c)) for c in cols]
@@ -708,6 +782,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="rows trained at once, in worker processes of cores/jobs threads each (default 1: one after the other)",
     )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="training seeds per row (default 1): the row's own seed and the next ones, the table shows "
+        "mean ± standard deviation; later seeds train in <row>-seed<k> folders",
+    )
     p.add_argument("overrides", nargs="*", help="dotted key=value overrides of every row's config, e.g. train.steps=50")
     return p
 
@@ -725,7 +806,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     try:
         plans = [
-            plan_table(name, fast, args.data, args.overrides, args.results, args.configs, args.data_dir, args.rows)
+            plan_table(
+                name, fast, args.data, args.overrides, args.results, args.configs, args.data_dir, args.rows, args.seeds
+            )
             for name in tables
         ]
         if args.jobs == 1:

@@ -264,3 +264,39 @@ def test_jobs_train_rows_of_two_tables_in_worker_processes(tmp_path, capsys, mon
     err = capsys.readouterr().err
     assert "fisheye] pinhole_dummy: done before, skipped" in err and "dashcam] pinhole_dummy: resuming" in err
     assert json.loads((results / "dashcam.json").read_text())["rows"][0]["steps"] == 2
+
+
+def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path, capsys, monkeypatch):
+    """--seeds 2: every row twice (training seed 0 in the row's folder, seed 1 beside it), the table
+    shows the mean ± sample std of the two metrics.json; --seeds 1 is the plain table again, from the
+    same first-seed folder (nothing retrained)."""
+    import numpy as np
+
+    monkeypatch.delenv("NRS_FAST", raising=False)
+    results, data = tmp_path / "results", tmp_path / "data"
+    argv = ["--table", "fisheye", "--rows", "pinhole_dummy", "--results", str(results), "--data-dir", str(data),
+            "--no-figures"] + TINY
+    assert reproduce.main(argv + ["--seeds", "0"]) == 2
+    assert "--seeds: expected a number of training seeds >= 1, got 0" in capsys.readouterr().err
+
+    assert reproduce.main(argv + ["--seeds", "2", "--jobs", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "2 rows in 2 processes" in err and "[fisheye] pinhole_dummy seed 1:" in err
+    per_seed = [json.loads((results / "fisheye" / name / "metrics.json").read_text())
+                for name in ("pinhole_dummy", "pinhole_dummy-seed1")]
+    assert [m["config"]["seed"] for m in per_seed] == [0, 1]
+    values = [m["depth"]["abs_rel"] for m in per_seed]
+    assert values[0] != values[1]  # the seeds train different models
+    row = json.loads((results / "fisheye.json").read_text())["rows"][0]
+    assert row["seeds"] == [0, 1] and row["abs_rel_seeds"] == values
+    assert row["abs_rel"] == pytest.approx(np.mean(values))
+    assert row["abs_rel_std"] == pytest.approx(abs(values[0] - values[1]) / np.sqrt(2))  # ddof=1
+    assert row["wall_s"] == pytest.approx(sum(m["wall_s"] for m in per_seed))
+    md = (results / "fisheye.md").read_text()
+    assert f"{row['abs_rel']:.3f} ± {row['abs_rel_std']:.3f}" in md and "2 training seeds" in md
+
+    assert reproduce.main(argv) == 0  # one seed: the first seed's folder, skipped
+    assert capsys.readouterr().err.count("done before, skipped") == 1
+    row = json.loads((results / "fisheye.json").read_text())["rows"][0]
+    assert row["seeds"] == [0] and row["abs_rel"] == values[0] and "abs_rel_std" not in row
+    assert "±" not in (results / "fisheye.md").read_text()
