@@ -174,7 +174,8 @@ def compare(summary, metric="abs_rel"):
     paper = [(r["paper"] or {}).get(metric) for r in rows]
     x = np.arange(len(rows))
     fig, ax = plt.subplots(figsize=(7, 3))
-    ax.bar(x - 0.2, [v if v is not None else 0 for v in ours], 0.4, label="ours (CPU, synthetic)")
+    spread = [r.get(f"{metric}_std") or 0 for r in rows]  # `reproduce --seeds N`: std over the seeds
+    ax.bar(x - 0.2, [v if v is not None else 0 for v in ours], 0.4, yerr=spread, label="ours (CPU, synthetic)")
     ax.bar(x + 0.2, [v if v is not None else 0 for v in paper], 0.4, label="paper")
     if metric == "abs_rel":
         ax.axhline(rows[0]["abs_rel_constant"], color="k", ls=":", label="constant depth (ours)")
