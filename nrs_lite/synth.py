@@ -1037,7 +1037,7 @@ def _write_frames(root, cam, scene, rig, meta, frames, supersample, seed, progre
     todo = [i for i in range(frames) if not (done(f"rgb/{i:06d}.png") and done(f"depth/{i:06d}.npy"))]
     if stop_after is not None:
         todo = todo[:stop_after]
-    for i in tqdm(todo, desc=f"{camera} {height}x{width}", disable=not progress, unit="frame"):
+    for i in tqdm(todo, desc=f"{camera} {height}x{width}", disable=not progress or not todo, unit="frame"):
         frame = zoo.capture(scene, cam, rig[i:i + 1], supersample=supersample, seed=seed)
         files[f"rgb/{i:06d}.png"] = _atomic_write(root / f"rgb/{i:06d}.png", _save_png(frame["image"][0]))
         depth = frame["range"][0, 0].numpy().astype(np.float32)
