@@ -622,6 +622,13 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
             cells = [f"*paper: {r.get('paper_row') or r['row']}*", ""] + [_fmt(r["paper"].get(c)) for c in cols]
             cells += ["", "", ""]
             lines.append("| " + " | ".join(cells) + " |")
+    if seeds != [1]:  # every seed's value: a mean of three can hide one failed run
+        lines += ["", "Per seed (seed order as in the json's `seeds`):", ""]
+        lines.append("| " + " | ".join(["row", "seeds"] + head[2:-3]) + " |")
+        lines.append("|" + "---|" * (len(head) - 1))
+        for r in rows:
+            per = [" / ".join(_fmt(v) for v in r[f"{c}_seeds"]) if f"{c}_seeds" in r else _fmt(r.get(c)) for c in cols]
+            lines.append("| " + " | ".join([r["row"], ", ".join(map(str, r.get("seeds") or [0]))] + per) + " |")
     if not any(r.get("paper") for r in rows):
         lines += ["", "The paper reports this setting qualitatively only (no numbers to compare)."]
     figs = summary.get("figures") or []

@@ -294,6 +294,7 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     assert row["wall_s"] == pytest.approx(sum(m["wall_s"] for m in per_seed))
     md = (results / "fisheye.md").read_text()
     assert f"{row['abs_rel']:.3f} ± {row['abs_rel_std']:.3f}" in md and "2 training seeds" in md
+    assert f"| 0, 1 | {values[0]:.3f} / {values[1]:.3f} |" in md  # the per-seed table
 
     assert reproduce.main(argv) == 0  # one seed: the first seed's folder, skipped
     assert capsys.readouterr().err.count("done before, skipped") == 1
