@@ -624,8 +624,9 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
             lines.append("| " + " | ".join(cells) + " |")
     if seeds != [1]:  # every seed's value: a mean of three can hide one failed run
         lines += ["", "Per seed (seed order as in the json's `seeds`):", ""]
-        lines.append("| " + " | ".join(["row", "seeds"] + head[2:-3]) + " |")
-        lines.append("|" + "---|" * (len(head) - 1))
+        per_head = ["row", "seeds"] + head[2:-3]
+        lines.append("| " + " | ".join(per_head) + " |")
+        lines.append("|" + "---|" * len(per_head))
         for r in rows:
             per = [" / ".join(_fmt(v) for v in r[f"{c}_seeds"]) if f"{c}_seeds" in r else _fmt(r.get(c)) for c in cols]
             lines.append("| " + " | ".join([r["row"], ", ".join(map(str, r.get("seeds") or [0]))] + per) + " |")

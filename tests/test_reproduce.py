@@ -295,6 +295,9 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     md = (results / "fisheye.md").read_text()
     assert f"{row['abs_rel']:.3f} ± {row['abs_rel_std']:.3f}" in md and "2 training seeds" in md
     assert f"| 0, 1 | {values[0]:.3f} / {values[1]:.3f} |" in md  # the per-seed table
+    for table_lines in (md.split("Per seed")[0], md.split("Per seed")[1]):  # headers and separators agree
+        bars = [line.count("|") for line in table_lines.splitlines() if line.startswith("|")]
+        assert bars and len(set(bars)) == 1, bars
 
     assert reproduce.main(argv) == 0  # one seed: the first seed's folder, skipped
     assert capsys.readouterr().err.count("done before, skipped") == 1
