@@ -406,13 +406,13 @@ def plan_table(
 
 
 def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this_call: float | None = None) -> dict:
-    """Write results/<table>.{json,md} (and the figures) from the finished rows' metrics."""
-    table, selected, configs, fast, data, results = plan[:6]
+    """Write results/<table>.{json,md} (and the figures) from the finished rows' metrics
+    (``row_results``: row id -> the list of its seeds' metrics, in seed order)."""
+    table, selected, configs, fast, data, results = plan.table, plan.rows, plan.configs, plan.fast, plan.data, plan.results
     table_name = table["name"]
     out_rows = []
     for r in selected:
         runs = row_results[r["id"]]  # one metrics dict per seed, in seed order
-        runs = runs if isinstance(runs, list) else [runs]
         res = runs[0]
         entry = {"row": r["label"], "id": r["id"], "camera_mode": res["camera_mode"]}
         entry.update(aggregate(runs))
@@ -526,12 +526,10 @@ def run_parallel(plans: list[Plan], jobs: int, figures: bool = True) -> list[str
             how = "done before" if res.get("skipped") else f"{res['wall_s'] / 60:.1f} min"
             _log(f"({n}/{len(work)}) [{name}] {tag}: {how}; {(time.perf_counter() - t0) / 60:.1f} min so far")
             if not pending[name]:
-                plan = by_name[name]
-                row_results = {
-                    r["id"]: [done[name][(r["id"], cfg["seed"])] for r2, cfg in plan.runs() if r2["id"] == r["id"]]
-                    for r in plan.rows
-                }
-                write_table(plan, row_results, figures, time.perf_counter() - t0)
+                row_results = {r["id"]: [] for r in by_name[name].rows}
+                for r, cfg in by_name[name].runs():  # in seed order
+                    row_results[r["id"]].append(done[name][(r["id"], cfg["seed"])])
+                write_table(by_name[name], row_results, figures, time.perf_counter() - t0)
         pool.close()
     finally:
         pool.terminate()  # after close(): the idle workers; after Ctrl-C: every worker, mid-row
