@@ -21,6 +21,7 @@ import argparse
 import numpy as np
 import torch
 
+from nrs_lite import metrics
 from nrs_lite.evaluate import open_sequence
 from nrs_lite.train import load_checkpoint
 
@@ -56,7 +57,9 @@ def main(argv=None) -> int:
             gt = item["depth"][0].double().numpy()
             valid = item["valid"][0].numpy().astype(bool) if "valid" in item else np.ones_like(gt, bool)
             ok = valid & (gt > 1e-3) & (gt < 80.0)
-            scaled = np.clip(depth * np.median(gt[ok]) / np.median(depth[ok]), 1e-3, 80.0)
+            # the evaluation's own median scaling (nrs_lite.metrics), then its clamp
+            scale = float(metrics.depth_errors_per_image(depth[None], gt[None], crop=valid[None])["scale"][0])
+            scaled = np.clip(depth * scale, 1e-3, 80.0)
             e = np.where(ok, np.abs(scaled - gt) / np.maximum(gt, 1e-3), 0.0)
             err = e if err is None else err + e
             cnt = ok.astype(float) if cnt is None else cnt + ok

@@ -566,6 +566,11 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _md_row(cells) -> str:
+    """One markdown table line."""
+    return "| " + " | ".join(cells) + " |"
+
+
 def _cell(row: dict, key: str) -> str:
     """A table cell: the value, or "mean ± std" for a row trained with several seeds."""
     std = row.get(f"{key}_std")
@@ -610,24 +615,24 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         )
     lines.append("")
     head = ["row", "camera_mode"] + [METRIC_NAMES.get(c, c) for c in cols] + ["const. Abs Rel", "steps", "wall (min)"]
-    lines.append("| " + " | ".join(head) + " |")
+    lines.append(_md_row(head))
     lines.append("|" + "---|" * len(head))
     for r in rows:
         cells = [r["row"], f"`{r['camera_mode']}`"] + [_cell(r, c) for c in cols]
         cells += [_cell(r, "abs_rel_constant"), str(r["steps"]), f"{r['wall_s'] / 60:.1f}"]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(_md_row(cells))
         if r.get("paper"):
             cells = [f"*paper: {r.get('paper_row') or r['row']}*", ""] + [_fmt(r["paper"].get(c)) for c in cols]
             cells += ["", "", ""]
-            lines.append("| " + " | ".join(cells) + " |")
+            lines.append(_md_row(cells))
     if seeds != [1]:  # every seed's value: a mean of three can hide one failed run
         lines += ["", "Per seed (seed order as in the json's `seeds`):", ""]
         per_head = ["row", "seeds"] + head[2:-3]
-        lines.append("| " + " | ".join(per_head) + " |")
+        lines.append(_md_row(per_head))
         lines.append("|" + "---|" * len(per_head))
         for r in rows:
             per = [" / ".join(_fmt(v) for v in r[f"{c}_seeds"]) if f"{c}_seeds" in r else _fmt(r.get(c)) for c in cols]
-            lines.append("| " + " | ".join([r["row"], ", ".join(map(str, r.get("seeds") or [0]))] + per) + " |")
+            lines.append(_md_row([r["row"], ", ".join(map(str, r.get("seeds") or [0]))] + per))
     if not any(r.get("paper") for r in rows):
         lines += ["", "The paper reports this setting qualitatively only (no numbers to compare)."]
     figs = summary.get("figures") or []
