@@ -6,7 +6,7 @@ relative error is averaged per block of a rows x cols grid over all frames (pixe
 pixels only; "-" = a block with none, e.g. outside a fisheye's image circle). Beside it: the mean
 angle between the predicted and the true rays per block (valid pixels only).
 
-    python bench/depth_by_region.py --checkpoint results/fisheye/nrs_radial/run/checkpoint.pt \
+    python bench/diagnostics/depth_by_region.py --checkpoint results/fisheye/nrs_radial/run/checkpoint.pt \
         --data data/synthetic/tables/fisheye_64x96_t160_v24_s0_pan8_nod3/val [--blocks 4 6]
 
 Measured (docs/learning_the_ray_surface.md, update 2026-12-16): the fisheye radial row whose rays
