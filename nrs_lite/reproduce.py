@@ -354,7 +354,8 @@ def seed_configs(cfg: dict, n: int) -> list[dict]:
 def aggregate(results: list[dict]) -> dict:
     """The table entry's numbers of one row from its seeds' metrics.json: with one seed its flat
     metrics (:func:`flatten`); with several, each number's mean over the seeds, plus ``<name>_std``
-    (the sample standard deviation, ddof=1) and ``<name>_seeds`` (the values, in seed order)."""
+    (the sample standard deviation, ddof=1), ``<name>_median`` (robust to one failed seed) and
+    ``<name>_seeds`` (the values, in seed order)."""
     flats = [flatten(r) for r in results]
     if len(flats) == 1:
         return flats[0]
@@ -364,6 +365,7 @@ def aggregate(results: list[dict]) -> dict:
         if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
             out[key] = float(np.mean(values))
             out[f"{key}_std"] = float(np.std(values, ddof=1))
+            out[f"{key}_median"] = float(np.median(values))
             out[f"{key}_seeds"] = [float(v) for v in values]
         else:
             out[key] = values[0]
@@ -610,8 +612,9 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
     if seeds != [1]:
         lines.append(
             f"- seeds: each row trained with {' or '.join(map(str, seeds))} training seeds (same data); a cell is "
-            "the mean ± the sample standard deviation over them, the per-seed values are in the json "
-            "(`<metric>_seeds`); the wall time counts every seed"
+            "the mean ± the sample standard deviation over them; every seed's value and the median over "
+            "seeds are in the tables below and the json (`<metric>_seeds`, `<metric>_median`); the wall "
+            "time counts every seed"
         )
     lines.append("")
     head = ["row", "camera_mode"] + [METRIC_NAMES.get(c, c) for c in cols] + ["const. Abs Rel", "steps", "wall (min)"]
@@ -633,6 +636,14 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         for r in rows:
             per = [" / ".join(_fmt(v) for v in r[f"{c}_seeds"]) if f"{c}_seeds" in r else _fmt(r.get(c)) for c in cols]
             lines.append(_md_row([r["row"], ", ".join(map(str, r.get("seeds") or [0]))] + per))
+        # one seed in three of any camera mode can fail in depth (docs/learning_the_ray_surface.md):
+        # the median is the summary such a failure does not move
+        lines += ["", "Median over seeds:", ""]
+        lines.append(_md_row(per_head))
+        lines.append("|" + "---|" * len(per_head))
+        for r in rows:
+            med = [_fmt(r.get(f"{c}_median", r.get(c))) for c in cols]
+            lines.append(_md_row([r["row"], ", ".join(map(str, r.get("seeds") or [0]))] + med))
     if not any(r.get("paper") for r in rows):
         lines += ["", "The paper reports this setting qualitatively only (no numbers to compare)."]
     figs = summary.get("figures") or []

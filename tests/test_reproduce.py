@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nrs_lite import reproduce, train
@@ -266,11 +267,23 @@ def test_jobs_train_rows_of_two_tables_in_worker_processes(tmp_path, capsys, mon
     assert json.loads((results / "dashcam.json").read_text())["rows"][0]["steps"] == 2
 
 
+def test_aggregate_reports_mean_std_median_and_every_seed():
+    def result(abs_rel, ate):
+        return {"depth": {"kind": "range", "abs_rel": abs_rel}, "depth_constant": {"abs_rel": 1.0},
+                "abs_rel_vs_constant": abs_rel, "pose": {"ate": ate}}
+
+    row = reproduce.aggregate([result(0.3, 0.05), result(3.6, 0.25), result(0.6, 0.06)])
+    assert row["abs_rel_seeds"] == [0.3, 3.6, 0.6]
+    assert row["abs_rel"] == pytest.approx(1.5) and row["abs_rel_median"] == pytest.approx(0.6)  # one failed seed
+    assert row["abs_rel_std"] == pytest.approx(float(np.std([0.3, 3.6, 0.6], ddof=1)))
+    assert row["ate_median"] == pytest.approx(0.06) and row["depth_kind"] == "range"
+    assert "abs_rel_median" not in reproduce.aggregate([result(0.3, 0.05)])  # one seed: the plain numbers
+
+
 def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path, capsys, monkeypatch):
     """--seeds 2: every row twice (training seed 0 in the row's folder, seed 1 beside it), the table
     shows the mean ± sample std of the two metrics.json; --seeds 1 is the plain table again, from the
     same first-seed folder (nothing retrained)."""
-    import numpy as np
 
     monkeypatch.delenv("NRS_FAST", raising=False)
     results, data = tmp_path / "results", tmp_path / "data"
@@ -295,7 +308,9 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     md = (results / "fisheye.md").read_text()
     assert f"{row['abs_rel']:.3f} ± {row['abs_rel_std']:.3f}" in md and "2 training seeds" in md
     assert f"| 0, 1 | {values[0]:.3f} / {values[1]:.3f} |" in md  # the per-seed table
-    for table_lines in (md.split("Per seed")[0], md.split("Per seed")[1]):  # headers and separators agree
+    median = md.split("Median over seeds:")[1]
+    assert f"| 0, 1 | {np.median(values):.3f} |" in median
+    for table_lines in (md.split("Per seed")[0], md.split("Per seed")[1].split("Median")[0], median):  # headers and separators agree
         bars = [line.count("|") for line in table_lines.splitlines() if line.startswith("|")]
         assert bars and len(set(bars)) == 1, bars
 
