@@ -571,6 +571,7 @@ class Trainer:
                     bar.set_postfix(loss=f"{row['loss']:.4f}", lam=f"{row['lambda_r']:.2f}")
                     if self.step % int(tr["log_every"]) == 0 or self.step == total:
                         self._log(row, writer)
+                        self._warn_if_depth_saturated(out["pred"]["inv_depth"][0])
                 if self.callback is not None:
                     self.callback(self, row, out)
                 stop = stop_after is not None and done_here >= int(stop_after)
@@ -596,6 +597,22 @@ class Trainer:
         if writer is not None:
             writer.close()
         return self.history
+
+    def _warn_if_depth_saturated(self, inv_depth: torch.Tensor) -> None:
+        """Say once (stderr) when the depth network predicts one depth bound at every pixel of the
+        batch: its sigmoid saturated, depth gets no gradient and the run cannot recover (seen with
+        ``train.automask: false``, which pushes every depth far while the poses are still zero)."""
+        if getattr(self, "_saturation_warned", False):
+            return
+        net = self.model.depth_net
+        for bound, name in ((net.max_depth, "model.max_depth"), (net.min_depth, "model.min_depth")):
+            if torch.allclose(inv_depth.detach(), inv_depth.new_tensor(1.0 / bound), rtol=1e-3, atol=0.0):
+                self._saturation_warned = True
+                print(f"warning: step {self.step}: the depth network predicts {bound:g} m ({name}) at every pixel: "
+                      f"its sigmoid saturated, depth gets no gradient and this run will not recover "
+                      f"(train.automask: {self.cfg['train']['automask']}, train.lr: {self.cfg['train']['lr']:g})",
+                      file=sys.stderr)
+                return
 
     def _tensorboard(self):
         if not self.cfg["train"].get("tensorboard", False):

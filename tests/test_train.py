@@ -749,3 +749,19 @@ def test_surface_centers_from_switches_the_window_centres(monkeypatch):
     calls.update(surface=0, template=0)
     model(target, contexts, dict(base, surface_centers=True))
     assert calls["surface"] > 0 and calls["template"] == 0
+
+
+def test_a_saturated_depth_network_is_reported_once(data, tmp_path, capsys):
+    # the depth head's bias far negative: sigmoid 0, inverse depth 1/max_depth at every pixel
+    cfg = tiny(data, tmp_path / "run", **{"model.camera_mode": "pinhole_dummy", "train.steps": 3})
+    trainer = Trainer(cfg)
+    with torch.no_grad():
+        trainer.model.depth_net.depth_decoder.heads[0].bias.fill_(-100.0)
+    trainer.train()
+    err = capsys.readouterr().err
+    assert err.count("the depth network predicts 100 m (model.max_depth) at every pixel") == 1, err
+    assert "train.automask: True" in err
+
+    healthy = Trainer(tiny(data, tmp_path / "ok", **{"model.camera_mode": "pinhole_dummy", "train.steps": 2}))
+    healthy.train()
+    assert "depth network predicts" not in capsys.readouterr().err
