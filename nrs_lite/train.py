@@ -394,6 +394,7 @@ class Trainer:
                               f"training frames per process")
         self.step, self.epoch, self.position = 0, 0, 0
         self.history: list[dict] = []
+        self._saturation_warned = False  # see _warn_if_depth_saturated
         self.jitter = self._jitter()
         if resume:
             self.load(self.out / CHECKPOINT)
@@ -602,7 +603,7 @@ class Trainer:
         """Say once (stderr) when the depth network predicts one depth bound at every pixel of the
         batch: its sigmoid saturated, depth gets no gradient and the run cannot recover (seen with
         ``train.automask: false``, which pushes every depth far while the poses are still zero)."""
-        if getattr(self, "_saturation_warned", False):
+        if self._saturation_warned:
             return
         net = self.model.depth_net
         for bound, name in ((net.max_depth, "model.max_depth"), (net.min_depth, "model.min_depth")):
