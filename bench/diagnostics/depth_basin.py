@@ -61,9 +61,9 @@ def basin(dataset: SequenceDataset, region: torch.Tensor, factors=FACTORS, every
         H, W = image.shape[-2:]
         cam = cameras.from_meta(seq.meta["camera"], H, W)
         rays = cam.rays()
-        valid = item["valid"][None].bool() if "valid" in item else torch.ones(1, 1, H, W, dtype=torch.bool)
         if item.get("depth_kind") == "z_depth":
             raise ValueError("expected range depth (meta.json 'depth': 'range'), got z_depth")
+        valid = item["valid"][None].bool() if "valid" in item else torch.ones(1, 1, H, W, dtype=torch.bool)
         sel = region & valid & (item["depth"][None] > 0)  # (no ground truth: sky)
         contexts = list(ctx.unbind(1))
         ident = torch.cat([losses.photometric_error(image, c, alpha) for c in contexts], 1).min(1, keepdim=True)[0]
@@ -72,15 +72,15 @@ def basin(dataset: SequenceDataset, region: torch.Tensor, factors=FACTORS, every
             depth = torch.where(region, item["depth"][None] * k, item["depth"][None])
             synths, masks = [], []
             for c, T in enumerate(item["T_ctx_from_tgt"]):
-                uv, ok = cam.project(poses.transform_points(T[None], depth * rays))
-                s, m = warp.warp(contexts[c], uv, ok)
+                uv, projected = cam.project(poses.transform_points(T[None], depth * rays))
+                s, m = warp.warp(contexts[c], uv, projected)
                 synths.append(s)
                 masks.append(m)
             rep = losses.reprojection_loss(image, synths, masks, contexts=contexts, target_mask=valid, alpha=alpha)
             e, i = rep["per_pixel"][sel], ident[sel]
-            ok = e < 1e3  # pixels some context could synthesize
-            errs[k].append(e[ok])
-            seen[k].append(torch.minimum(e, i)[ok])
+            synthesized = e < 1e3  # pixels some context could synthesize
+            errs[k].append(e[synthesized])
+            seen[k].append(torch.minimum(e, i)[synthesized])
             won[k].append(rep["automask"][sel].float())
     out = {k: (float(torch.cat(errs[k]).median()), float(torch.cat(seen[k]).mean()), float(torch.cat(won[k]).mean()))
            for k in factors}
