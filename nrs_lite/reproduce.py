@@ -573,6 +573,11 @@ def _md_row(cells) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def _md_table(head: list, body: list) -> list[str]:
+    """A markdown table's lines: the header, its separator and one line per list of cells."""
+    return [_md_row(head), "|" + "---|" * len(head)] + [_md_row(cells) for cells in body]
+
+
 def _cell(row: dict, key: str) -> str:
     """A table cell: the value, or "mean ± std" for a row trained with several seeds."""
     std = row.get(f"{key}_std")
@@ -618,32 +623,25 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         )
     lines.append("")
     head = ["row", "camera_mode"] + [METRIC_NAMES.get(c, c) for c in cols] + ["const. Abs Rel", "steps", "wall (min)"]
-    lines.append(_md_row(head))
-    lines.append("|" + "---|" * len(head))
+    body = []
     for r in rows:
         cells = [r["row"], f"`{r['camera_mode']}`"] + [_cell(r, c) for c in cols]
-        cells += [_cell(r, "abs_rel_constant"), str(r["steps"]), f"{r['wall_s'] / 60:.1f}"]
-        lines.append(_md_row(cells))
+        body.append(cells + [_cell(r, "abs_rel_constant"), str(r["steps"]), f"{r['wall_s'] / 60:.1f}"])
         if r.get("paper"):
             cells = [f"*paper: {r.get('paper_row') or r['row']}*", ""] + [_fmt(r["paper"].get(c)) for c in cols]
-            cells += ["", "", ""]
-            lines.append(_md_row(cells))
+            body.append(cells + ["", "", ""])
+    lines += _md_table(head, body)
     if seeds != [1]:  # every seed's value: a mean of three can hide one failed run
-        lines += ["", "Per seed (seed order as in the json's `seeds`):", ""]
         per_head = ["row", "seeds"] + head[2:-3]
-        lines.append(_md_row(per_head))
-        lines.append("|" + "---|" * len(per_head))
-        for r in rows:
-            per = [" / ".join(_fmt(v) for v in r[f"{c}_seeds"]) if f"{c}_seeds" in r else _fmt(r.get(c)) for c in cols]
-            lines.append(_md_row([r["row"], ", ".join(map(str, r.get("seeds") or [0]))] + per))
+        seed_ids = {r["id"]: ", ".join(map(str, r.get("seeds") or [0])) for r in rows}
+        per = [[r["row"], seed_ids[r["id"]]]
+               + [" / ".join(_fmt(v) for v in r[f"{c}_seeds"]) if f"{c}_seeds" in r else _fmt(r.get(c)) for c in cols]
+               for r in rows]
+        lines += ["", "Per seed (seed order as in the json's `seeds`):", ""] + _md_table(per_head, per)
         # one seed in three of any camera mode can fail in depth (docs/learning_the_ray_surface.md):
         # the median is the summary such a failure does not move
-        lines += ["", "Median over seeds:", ""]
-        lines.append(_md_row(per_head))
-        lines.append("|" + "---|" * len(per_head))
-        for r in rows:
-            med = [_fmt(r.get(f"{c}_median", r.get(c))) for c in cols]
-            lines.append(_md_row([r["row"], ", ".join(map(str, r.get("seeds") or [0]))] + med))
+        med = [[r["row"], seed_ids[r["id"]]] + [_fmt(r.get(f"{c}_median", r.get(c))) for c in cols] for r in rows]
+        lines += ["", "Median over seeds:", ""] + _md_table(per_head, med)
     if not any(r.get("paper") for r in rows):
         lines += ["", "The paper reports this setting qualitatively only (no numbers to compare)."]
     figs = summary.get("figures") or []

@@ -49,6 +49,11 @@ def basin(dataset: SequenceDataset, region: torch.Tensor, factors=FACTORS, every
     """{factor: (median error, mean min(error, identity), share won by the warp)} and the identity's
     median error, over ``region``'s valid pixels of every ``every``-th item of ``dataset``."""
     seq = dataset.sequences[dataset.items[0][0]]
+    if seq.depth_kind != "range":
+        raise ValueError(f"expected range depth (meta.json 'depth': 'range'), got {seq.depth_kind!r}")
+    H, W = seq.size
+    cam = cameras.from_meta(seq.meta["camera"], H, W)  # one camera for every frame
+    rays = cam.rays()
     errs = {k: [] for k in factors}
     seen = {k: [] for k in factors}
     won = {k: [] for k in factors}
@@ -58,11 +63,6 @@ def basin(dataset: SequenceDataset, region: torch.Tensor, factors=FACTORS, every
         if "depth" not in item or "T_ctx_from_tgt" not in item:
             raise ValueError("expected a sequence with depth/ and poses.txt (a synthetic drive), got neither")
         image, ctx = item["image"][None], item["context"][None]
-        H, W = image.shape[-2:]
-        cam = cameras.from_meta(seq.meta["camera"], H, W)
-        rays = cam.rays()
-        if item.get("depth_kind") == "z_depth":
-            raise ValueError("expected range depth (meta.json 'depth': 'range'), got z_depth")
         valid = item["valid"][None].bool() if "valid" in item else torch.ones(1, 1, H, W, dtype=torch.bool)
         sel = region & valid & (item["depth"][None] > 0)  # (no ground truth: sky)
         contexts = list(ctx.unbind(1))
