@@ -37,6 +37,10 @@ model:
                          # nrs_known (RS-K) | nrs_dummy (RS-L) | oracle (the data's true camera)
   min_depth: 0.1         # depth range of the inverse-depth sigmoid, metres (up to scale)
   max_depth: 100.0
+  pose_order: temporal   # temporal (monodepth2): PoseNet sees the earlier frame first, a past context's pose is the
+                         # inverse (both contexts ask for the same forward motion); pair: PoseNet(target, context)
+                         # for every context (before 2026-12-17: one context's translation trained reversed in
+                         # every seed measured, and where that was t-1 the near road's depth collapsed; NRSModel.pose)
   num_scales: 1          # multi-scale depth outputs in the loss (monodepth2 uses 4; 1 is ~2x faster)
   pretrained: false      # ImageNet ResNet18 weights (need the torchvision cache or a network)
   ray_residual: decoder  # nrs_known / nrs_dummy: decoder = per-frame tanh residual from the ray decoder (the paper);

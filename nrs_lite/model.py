@@ -44,6 +44,7 @@ CAMERA_MODES = ("pinhole_known", "pinhole_dummy", "pinhole_learned", "template_k
                 "nrs_known", "nrs_dummy", "oracle")
 #: modes whose rays are a (template or learned) ray surface projected with the softmax (eq. 10)
 RAY_MODES = ("template_known", "nrs_known", "nrs_dummy")
+POSE_ORDERS = ("pair", "temporal")  # model.pose_order, see NRSModel.pose
 _ANALYTIC = ("pinhole", "kannala_brandt", "unified")
 
 
@@ -182,6 +183,11 @@ class NRSModel(nn.Module):
         if residual not in ("decoder", "grid", "radial"):
             raise ConfigError(f"model.ray_residual: expected 'decoder', 'grid' or 'radial', got {residual!r}")
         self.center_mode = self.config.get("window_center") or "template"
+        # pose_order: "temporal" (configs/default.yaml) = monodepth2's: PoseNet always sees the earlier
+        # frame first, a past context's pose is the inverse; null (checkpoints before 2026-12-17) = "pair"
+        self.pose_order = self.config.get("pose_order") or "pair"
+        if self.pose_order not in POSE_ORDERS:
+            raise ValueError(f"model.pose_order: expected null or one of {', '.join(POSE_ORDERS)}, got {self.pose_order!r}")
         self.mask_candidates = self.config.get("mask_candidates", True)
         if not isinstance(self.mask_candidates, bool):
             raise ConfigError(f"model.mask_candidates: expected true or false, got {self.mask_candidates!r}")
@@ -359,10 +365,23 @@ class NRSModel(nn.Module):
                 "depth_scales": depth_scales, "ray_residual": out["ray_residual"],
                 "analytic": not isinstance(cam, cameras.RaySurface)}
 
-    def pose(self, target: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        """``T_ctx_from_tgt`` (B,4,4) from PoseNet's (translation, Euler angles) output."""
+    def pose(self, target: torch.Tensor, context: torch.Tensor, offset: int = 1) -> torch.Tensor:
+        """``T_ctx_from_tgt`` (B,4,4) from PoseNet's (translation, Euler angles) output; ``offset`` is the
+        context's frame offset from the target (the data's ``context``, e.g. -1 / +1).
+
+        ``pose_order: temporal`` (monodepth2, Godard et al. 2019): PoseNet sees the earlier frame first,
+        so a past context's pose is the inverse of PoseNet(context, target). Both contexts then ask the
+        network for the same forward motion. With ``pair`` (PoseNet(target, context) for every context)
+        the untrained network predicts about the same motion for t-1 and t+1, one of them with the wrong
+        sign; the minimum over contexts (eq. 5) then takes each pixel from the other and the wrong one is
+        never corrected. On the fisheye drive every seed measured did this at step 150 (t-1 reversed in
+        seed 2, t+1 in seed 0), and a seed whose t-1 is reversed loses the near road, which under
+        forward motion only t-1 still sees (docs/learning_the_ray_surface.md, "Depth collapse").
+        """
         from nrs_lite import poses
 
+        if self.pose_order == "temporal" and offset < 0:
+            return poses.invert(poses.pose_vec_to_mat(self.pose_net(context, target), rotation="euler"))
         return poses.pose_vec_to_mat(self.pose_net(target, context), rotation="euler")
 
     # ------------------------------------------------------------------------------------------
@@ -384,7 +403,8 @@ class NRSModel(nn.Module):
     def forward(self, target: torch.Tensor, contexts: torch.Tensor, sched: dict,
                 net_input: torch.Tensor | None = None, net_contexts: torch.Tensor | None = None,
                 target_mask: torch.Tensor | None = None, flipped: torch.Tensor | None = None,
-                alpha: float = 0.85, smooth_weight: float = 1e-3, automask: bool = True) -> dict:
+                alpha: float = 0.85, smooth_weight: float = 1e-3, automask: bool = True,
+                context_offsets=None) -> dict:
         """Self-supervised loss of one batch (eq. 4), averaged over scales.
 
         Args:
@@ -395,6 +415,8 @@ class NRSModel(nn.Module):
                 ``target`` / ``contexts``.
             target_mask: (B,1,H,W) bool pixels that see the world (e.g. a mirror mask).
             flipped: (B,) bool, which items were flipped horizontally.
+            context_offsets: each context's frame offset from the target (the data's ``context``);
+                used by ``pose_order: temporal``; None = every context counts as later (+1).
 
         With ``sched["ray_temperature"]`` set (``schedules.ray_temperature_pitches``) and a learned
         ray surface, the loss has two projections: depth and pose see the rays detached at
@@ -422,7 +444,10 @@ class NRSModel(nn.Module):
         # model.mask_candidates: context pixels that do not see the world (outside a fisheye's image
         # circle, a mirror's mask) are no candidates of eq. 10 either; the camera is the same in all frames
         cand = target_mask if (target_mask is not None and self.mask_candidates) else None
-        Ts = [self.pose(net_input, net_contexts[:, c]) for c in range(C)]
+        offsets = [1] * C if context_offsets is None else [int(o) for o in context_offsets]
+        if len(offsets) != C:
+            raise ValueError(f"context_offsets: expected one offset per context ({C}), got {offsets}")
+        Ts = [self.pose(net_input, net_contexts[:, c], offsets[c]) for c in range(C)]
         # decoupled ray gradient (schedules.ray_temperature_pitches): depth and pose learn through a
         # projection onto the detached rays at the schedule's temperature; the rays learn through a
         # second projection of the detached points at the wider ray temperature

@@ -501,7 +501,8 @@ class Trainer:
                        net_input=batch["net_image"].to(dev), net_contexts=batch["net_context"].to(dev),
                        target_mask=None if mask is None else mask.to(dev), flipped=batch["flipped"].to(dev),
                        alpha=float(tr["ssim_alpha"]), smooth_weight=float(tr["smooth_weight"]),
-                       automask=bool(tr["automask"]))
+                       automask=bool(tr["automask"]),
+                       context_offsets=tuple(self.cfg["data"]["context"]))
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()
         at, ray_at, factor = self._decay

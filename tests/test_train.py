@@ -765,3 +765,26 @@ def test_a_saturated_depth_network_is_reported_once(data, tmp_path, capsys):
     healthy = Trainer(tiny(data, tmp_path / "ok", **{"model.camera_mode": "pinhole_dummy", "train.steps": 2}))
     healthy.train()
     assert "depth network predicts" not in capsys.readouterr().err
+
+
+def test_temporal_pose_order_asks_posenet_for_one_forward_motion():
+    # pose_order temporal (monodepth2): the pose of a past context is the inverse of PoseNet run forward
+    # in time, so T_a_from_b = pose(b, a, -1) is exactly the inverse of T_b_from_a = pose(a, b, +1);
+    # pair order (PoseNet(target, context) for both) gives two unrelated motions
+    torch.manual_seed(0)
+    a, b = torch.rand(2, 3, 32, 64), torch.rand(2, 3, 32, 64)
+    cfg = {"camera_mode": "pinhole_dummy", "height": 32, "width": 64}
+    temporal = NRSModel({**cfg, "pose_order": "temporal"}).eval()
+    with torch.no_grad():
+        temporal.pose_net.pred.weight.mul_(100.0)  # motions well away from the identity
+        T_ba, T_ab = temporal.pose(a, b, 1), temporal.pose(b, a, -1)
+    assert torch.allclose(T_ab, poses.invert(T_ba), atol=1e-5)
+    pair = NRSModel({**cfg, "pose_order": None}).eval()
+    pair.load_state_dict(temporal.state_dict())
+    with torch.no_grad():
+        assert pair.pose_order == "pair"
+        assert not torch.allclose(pair.pose(b, a, -1), poses.invert(pair.pose(a, b, 1)), atol=1e-3)
+        assert torch.allclose(pair.pose(a, b, 1), T_ba)  # later contexts: the same in both orders
+    with pytest.raises(ValueError, match="model.pose_order: expected null or one of pair, temporal, got 'reverse'"):
+        NRSModel({**cfg, "pose_order": "reverse"})
+    assert load_config(None, fast=False)["model"]["pose_order"] == "temporal"
