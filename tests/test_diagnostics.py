@@ -49,3 +49,23 @@ def test_main_prints_the_table(drive, capsys):
     assert _module("depth_basin").main(["--data", str(drive), "--every", "2", "--factors", "1", "4"]) == 0
     out = capsys.readouterr().out
     assert "identity" in out and len(out.strip().splitlines()) == 4  # header lines + two factors
+
+
+def test_pose_direction_tells_a_reversed_translation(drive):
+    # a pose network that always answers "the context camera sits 1 m ahead along z" (identity rotation):
+    # right for the past frame of a forward drive (its points lie further ahead: +z), reversed for the next
+    import torch
+
+    class Ahead:
+        def pose(self, target, context, offset):
+            T = torch.eye(4).expand(target.shape[0], 4, 4).clone()
+            T[:, 2, 3] = 1.0
+            return T
+
+    mod = _module("pose_direction")
+    dataset = SequenceDataset(drive.parent, sequences=["train"], context=(-1, 1))
+    table = mod.pose_agreement(Ahead(), dataset, (-1, 1))
+    assert table[-1][0] > 0.9 and table[-1][1] == 0.0
+    assert table[1][0] < -0.9 and table[1][1] == 1.0
+    for offset in (-1, 1):  # identity rotation: the error is the true rotation itself
+        assert table[offset][2] == pytest.approx(table[offset][3], abs=1e-6)

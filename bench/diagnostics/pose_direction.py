@@ -1,0 +1,88 @@
+"""Does a trained model's pose network move the camera the right way? Predicted vs true relative
+poses of a sequence, per context offset.
+
+For every target frame of a sequence with true poses (``poses.txt``: a synthetic drive) and every
+context offset (default the trained run's ``data.context``), the checkpoint's ``T_ctx_from_tgt``
+(``NRSModel.pose`` with that offset, so the run's ``model.pose_order`` applies) is compared with the
+true one: the cosine between the predicted and the true translation (1 = the right direction;
+scale-free), and the angle of the rotation error. Printed per offset: the median cosine, the share of
+frames whose translation points backwards (cosine < 0), and the median rotation error and true
+rotation (degrees).
+
+    python bench/diagnostics/pose_direction.py --checkpoint results/fisheye/oracle/run/checkpoint.pt \
+        --data data/synthetic/tables/fisheye_64x96_t160_v24_s0_pan8_nod3/train
+
+Measured (docs/learning_the_ray_surface.md, "Depth collapse"): the fisheye oracle row with the
+``pair`` pose order (before 2026-12-17) at step 150: seed 0 reversed at offset +1 in every frame,
+seed 2 at offset -1 (the seed whose near road collapsed); with ``temporal`` neither.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import torch
+
+from nrs_lite.data import SequenceDataset
+from nrs_lite.train import load_checkpoint
+
+
+def rotation_angle_deg(R: torch.Tensor) -> float:
+    """Angle (deg) of a 3x3 rotation."""
+    c = ((torch.diagonal(R).sum() - 1.0) / 2.0).clamp(-1.0, 1.0)
+    return math.degrees(math.acos(float(c)))
+
+
+@torch.no_grad()
+def pose_agreement(model, dataset: SequenceDataset, offsets, every: int = 1) -> dict:
+    """{offset: (median cosine of the translations, share with cosine < 0, median rotation error deg,
+    median true rotation deg)} over every ``every``-th item of ``dataset`` (built with
+    ``context=offsets``)."""
+    cos = {o: [] for o in offsets}
+    rot_err = {o: [] for o in offsets}
+    rot_true = {o: [] for o in offsets}
+    for index in range(0, len(dataset), every):
+        item = dataset[index]
+        if "T_ctx_from_tgt" not in item:
+            raise ValueError("expected a sequence with true poses (poses.txt, a synthetic drive), got none")
+        for c, offset in enumerate(offsets):
+            T = model.pose(item["image"][None], item["context"][None, c], offset)[0].double()
+            true = item["T_ctx_from_tgt"][c].double()
+            t, tt = T[:3, 3], true[:3, 3]
+            cos[offset].append(float(t @ tt / (t.norm() * tt.norm()).clamp(min=1e-12)))
+            rot_err[offset].append(rotation_angle_deg(T[:3, :3] @ true[:3, :3].T))
+            rot_true[offset].append(rotation_angle_deg(true[:3, :3]))
+    out = {}
+    for o in offsets:
+        c = torch.tensor(cos[o])
+        out[o] = (float(c.median()), float((c < 0).double().mean()),
+                  float(torch.tensor(rot_err[o]).median()), float(torch.tensor(rot_true[o]).median()))
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--data", required=True, help="a sequence folder with poses.txt")
+    p.add_argument("--context", type=int, nargs="+", default=None, help="context offsets (default: the run's)")
+    p.add_argument("--every", type=int, default=4, help="use every n-th target frame")
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    model, cfg = load_checkpoint(args.checkpoint)
+    offsets = tuple(args.context or cfg["data"]["context"])
+    path = Path(args.data)
+    if not (path / "meta.json").is_file():
+        raise SystemExit(f"--data: expected a sequence folder with meta.json, got {path}")
+    dataset = SequenceDataset(path.parent, sequences=[path.name], context=offsets)
+    print(f"pose order: {model.pose_order}")
+    print("offset  cos(t, true t)  reversed  rotation error / true rotation (deg)")
+    for o, (c, rev, err, true) in pose_agreement(model, dataset, offsets, args.every).items():
+        print(f"{o:+6d}  {c:14.3f}  {rev:8.2f}  {err:.2f} / {true:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
