@@ -187,7 +187,7 @@ class NRSModel(nn.Module):
         # frame first, a past context's pose is the inverse; null (checkpoints before 2026-12-17) = "pair"
         self.pose_order = self.config.get("pose_order") or "pair"
         if self.pose_order not in POSE_ORDERS:
-            raise ValueError(f"model.pose_order: expected null or one of {', '.join(POSE_ORDERS)}, got {self.pose_order!r}")
+            raise ConfigError(f"model.pose_order: expected null or one of {', '.join(POSE_ORDERS)}, got {self.pose_order!r}")
         self.mask_candidates = self.config.get("mask_candidates", True)
         if not isinstance(self.mask_candidates, bool):
             raise ConfigError(f"model.mask_candidates: expected true or false, got {self.mask_candidates!r}")

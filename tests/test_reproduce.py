@@ -306,7 +306,7 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     assert row["abs_rel_std"] == pytest.approx(abs(values[0] - values[1]) / np.sqrt(2))  # ddof=1
     assert row["wall_s"] == pytest.approx(sum(m["wall_s"] for m in per_seed))
     md = (results / "fisheye.md").read_text()
-    cell = f"{reproduce._fmt(row['abs_rel'])} ± {reproduce._fmt(row['abs_rel_std'])}"  # (a std < 1e-3 shows as 7.1e-04)
+    cell = f"{reproduce._fmt(row['abs_rel'])} ± {reproduce._fmt(row['abs_rel_std'])}"  # (a std < 1e-3 shows as 7.10e-04)
     assert cell in md and "2 training seeds" in md
     assert f"| 0, 1 | {values[0]:.3f} / {values[1]:.3f} |" in md  # the per-seed table
     median = md.split("Median over seeds:")[1]
