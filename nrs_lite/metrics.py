@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from nrs_lite.poses import rotation_angle_deg
+
 DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 # Garg et al. (ECCV 2016) evaluation crop for KITTI, as fractions of the image (rows, cols), the
@@ -459,9 +461,7 @@ def ray_angular_error(pred_rays, gt_rays, mask=None, align: bool = False) -> dic
     """
     out = angle_summary(ray_angles_deg(pred_rays, gt_rays, mask, align=align))
     if align:
-        r = rotation_aligning_rays(pred_rays, gt_rays, mask)
-        cos = ((torch.trace(r) - 1) / 2).clamp(-1, 1)
-        out["rotation_deg"] = float(torch.rad2deg(torch.acos(cos)))
+        out["rotation_deg"] = rotation_angle_deg(rotation_aligning_rays(pred_rays, gt_rays, mask))
     return out
 
 

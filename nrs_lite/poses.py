@@ -116,6 +116,13 @@ def invert(T: torch.Tensor) -> torch.Tensor:
     return _from_rt(Rt, -(Rt @ T[:, :3, 3:]).squeeze(-1))
 
 
+def rotation_angle_deg(R: torch.Tensor) -> float:
+    """Angle (degrees) of one 3x3 rotation: ``acos((trace R - 1) / 2)``."""
+    if R.shape != (3, 3):
+        raise ValueError(f"R: expected a (3, 3) rotation, got {tuple(R.shape)}")
+    return float(torch.rad2deg(torch.acos(((torch.trace(R) - 1) / 2).clamp(-1, 1))))
+
+
 def compose(T_a_from_b: torch.Tensor, T_b_from_c: torch.Tensor) -> torch.Tensor:
     """T_a_from_c = T_a_from_b @ T_b_from_c (batches of 1 broadcast)."""
     check_pose(T_a_from_b, "T_a_from_b")

@@ -20,19 +20,13 @@ seed 2 at offset -1 (the seed whose near road collapsed); with ``temporal`` neit
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import torch
 
 from nrs_lite.data import SequenceDataset
+from nrs_lite.poses import rotation_angle_deg
 from nrs_lite.train import load_checkpoint
-
-
-def rotation_angle_deg(R: torch.Tensor) -> float:
-    """Angle (deg) of a 3x3 rotation."""
-    c = ((torch.diagonal(R).sum() - 1.0) / 2.0).clamp(-1.0, 1.0)
-    return math.degrees(math.acos(float(c)))
 
 
 @torch.no_grad()
