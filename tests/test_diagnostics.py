@@ -21,7 +21,7 @@ def _module(name):
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
     root = tmp_path_factory.mktemp("basin")
-    synth.write_sequence(root / "train", "fisheye", frames=5, size=(64, 96), progress=False)
+    synth.write_sequence(root / "train", "fisheye", frames=5, size=(64, 96), progress=False, pan_deg=8.0, nod_deg=3.0)
     return root / "train"
 
 
@@ -67,5 +67,36 @@ def test_pose_direction_tells_a_reversed_translation(drive):
     table = mod.pose_agreement(Ahead(), dataset, (-1, 1))
     assert table[-1][0] > 0.9 and table[-1][1] == 0.0
     assert table[1][0] < -0.9 and table[1][1] == 1.0
-    for offset in (-1, 1):  # identity rotation: the error is the true rotation itself
+    for offset in (-1, 1):  # identity rotation: the error is the true rotation itself, the gain 0
         assert table[offset][2] == pytest.approx(table[offset][3], abs=1e-6)
+        assert table[offset][3] > 0.1 and table[offset][4] == 0.0
+
+
+def test_pose_direction_rotation_gain_is_one_for_the_truth_and_minus_one_turned_back(drive):
+    import torch
+
+    dataset = SequenceDataset(drive.parent, sequences=["train"], context=(-1, 1))
+    truth = {}  # the true pose of every (target, context) pair, found by the images
+    for i in range(len(dataset)):
+        item = dataset[i]
+        for c, offset in enumerate((-1, 1)):
+            truth[(float(item["image"].sum()), offset)] = item["T_ctx_from_tgt"][c]
+
+    class Known:
+        def __init__(self, turn_back):
+            self.turn_back = turn_back
+
+        def pose(self, target, context, offset):
+            T = truth[(float(target[0].sum()), offset)].clone()
+            if self.turn_back:
+                T[:3, :3] = T[:3, :3].T.clone()
+            return T[None]
+
+    mod = _module("pose_direction")
+    right = mod.pose_agreement(Known(False), dataset, (-1, 1))
+    back = mod.pose_agreement(Known(True), dataset, (-1, 1))
+    for offset in (-1, 1):
+        assert right[offset][0] == pytest.approx(1.0, abs=1e-5) and right[offset][2] < 0.05
+        assert right[offset][4] == pytest.approx(1.0, abs=1e-3)
+        assert back[offset][4] == pytest.approx(-1.0, abs=1e-3)
+        assert back[offset][2] == pytest.approx(2 * back[offset][3], rel=1e-3)
