@@ -41,7 +41,9 @@ import hashlib
 import json
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -813,6 +815,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stop_on_sigterm():
+    """Make SIGTERM (``kill``, a job scheduler) stop the run like Ctrl-C: Python's default handler
+    ends the process on the spot, skipping :func:`run_parallel`'s ``pool.terminate()``, and the
+    ``--jobs`` workers then train on as orphans (a rerun starts a second trainer on the same folder).
+    Returns a function restoring the previous handler (a no-op outside the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    return lambda: signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.rows:  # `--rows a b key=value`: argparse hands the overrides to --rows
@@ -824,6 +841,7 @@ def main(argv=None) -> int:
         print(f"error: --jobs: expected a number of processes >= 1, got {args.jobs}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
+    restore = _stop_on_sigterm()
     try:
         plans = [
             plan_table(
@@ -844,6 +862,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted (a rerun skips the finished rows and resumes the others)", file=sys.stderr)
         return 130
+    finally:
+        restore()
     _log(f"reproduce: {', '.join(tables)} in {(time.perf_counter() - t0) / 60:.1f} min")
     for name in tables:
         print(args.results / f"{name}.md")

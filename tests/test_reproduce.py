@@ -8,6 +8,8 @@ import pytest
 
 from nrs_lite import reproduce, train
 
+ROOT = Path(__file__).resolve().parents[1]
+
 TINY = [
     "train.steps=2",
     "train.batch_size=2",
@@ -320,3 +322,66 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     row = json.loads((results / "fisheye.json").read_text())["rows"][0]
     assert row["seeds"] == [0] and row["abs_rel"] == values[0] and "abs_rel_std" not in row
     assert "±" not in (results / "fisheye.md").read_text()
+
+
+
+def _children(pid: int) -> list[int]:
+    """Worker processes of ``pid`` (multiprocessing's spawned interpreters; Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (stat.parent / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid and b"spawn_main" in cmdline:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_the_jobs_workers_too(tmp_path):
+    """`kill` of a --jobs run ends it like Ctrl-C (exit 130), and its workers with it: none trains on
+    as an orphan beside the rerun."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    log = tmp_path / "log.txt"
+    argv = [sys.executable, "-m", "nrs_lite", "reproduce", "--table", "fisheye", "--rows", "pinhole_dummy",
+            "--seeds", "2", "--jobs", "2", "--results", str(tmp_path / "results"), "--data-dir",
+            str(tmp_path / "data"), "--no-figures"] + TINY + ["train.steps=100000", "train.checkpoint_every=100000"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop("NRS_FAST", None)
+    workers = []
+    with log.open("w") as out:
+        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    try:
+        deadline = time.time() + 240
+        while log.read_text().count("training pinhole_dummy") < 2:  # both workers are training
+            assert proc.poll() is None and time.time() < deadline, log.read_text()[-2000:]
+            time.sleep(0.5)
+        workers = _children(proc.pid)
+        assert len(workers) == 2, workers
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 130, log.read_text()[-2000:]
+        deadline = time.time() + 30
+        while any(_running(w) for w in workers) and time.time() < deadline:
+            time.sleep(0.2)
+        assert not [w for w in workers if _running(w)], "workers still training after the parent's exit"
+        assert "interrupted (a rerun skips" in log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for w in workers:  # without the fix they would train on for good
+            if _running(w):
+                os.kill(w, signal.SIGKILL)
