@@ -41,6 +41,9 @@ model:
                          # inverse (both contexts ask for the same forward motion); pair: PoseNet(target, context)
                          # for every context (before 2026-12-17: one context's translation trained reversed in
                          # every seed measured, and where that was t-1 the near road's depth collapsed; NRSModel.pose)
+  depth_normalization: null  # null: the loss warps with the predicted depth (the paper); mean_inverse: with each
+                         # image's depth scaled to a mean inverse depth of 1 (Wang et al. 2018), fixing the depth/
+                         # translation scale (NRSModel.forward)
   num_scales: 1          # multi-scale depth outputs in the loss (monodepth2 uses 4; 1 is ~2x faster)
   pretrained: false      # ImageNet ResNet18 weights (need the torchvision cache or a network)
   ray_residual: decoder  # nrs_known / nrs_dummy: decoder = per-frame tanh residual from the ray decoder (the paper);

@@ -188,6 +188,9 @@ class NRSModel(nn.Module):
         self.pose_order = self.config.get("pose_order") or "pair"
         if self.pose_order not in POSE_ORDERS:
             raise ConfigError(f"model.pose_order: expected null or one of {', '.join(POSE_ORDERS)}, got {self.pose_order!r}")
+        self.depth_normalization = self.config.get("depth_normalization")
+        if self.depth_normalization not in (None, "mean_inverse"):
+            raise ConfigError(f"model.depth_normalization: expected null or 'mean_inverse', got {self.depth_normalization!r}")
         self.mask_candidates = self.config.get("mask_candidates", True)
         if not isinstance(self.mask_candidates, bool):
             raise ConfigError(f"model.mask_candidates: expected true or false, got {self.mask_candidates!r}")
@@ -479,7 +482,17 @@ class NRSModel(nn.Module):
             return losses.reprojection_loss(target, synths, masks, contexts=list(contexts.unbind(1)),
                                             target_mask=mask, alpha=alpha, automask=automask), synths
 
+        norm = None
+        if self.depth_normalization == "mean_inverse":
+            # Wang et al. 2018: the loss sees depth scaled to a mean inverse depth of 1 per image (over
+            # the loss's pixels), so the depth/translation scale is fixed and no global change of the
+            # depth (all of it far, or a drifting scale) can take the parallax out of the warp
+            inv0 = 1.0 / pred["depth_scales"][0]
+            m = mask.to(inv0.dtype)
+            norm = (inv0 * m).sum(dim=(2, 3), keepdim=True) / m.sum(dim=(2, 3), keepdim=True).clamp(min=1)
         for s, depth in enumerate(pred["depth_scales"]):
+            if norm is not None:
+                depth = depth * norm
             points = depth * rays_net  # eq. 7 (S = 0); for a pinhole the same points as eq. 2
             centers = [None] * C  # window centres (no gradient), shared by both projections
             surface = self.center_mode == "surface" or bool(sched.get("surface_centers"))

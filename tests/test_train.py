@@ -788,3 +788,32 @@ def test_temporal_pose_order_asks_posenet_for_one_forward_motion():
     with pytest.raises(ValueError, match="model.pose_order: expected null or one of pair, temporal, got 'reverse'"):
         NRSModel({**cfg, "pose_order": "reverse"})
     assert load_config(None, fast=False)["model"]["pose_order"] == "temporal"
+
+
+def test_depth_normalization_fixes_the_depth_translation_scale():
+    # model.depth_normalization mean_inverse (Wang et al. 2018): the loss sees each depth map scaled to
+    # a mean inverse depth of 1, so scaling the depth network's whole output changes nothing; without it
+    # the same scaling changes the parallax of the warp and with it the loss
+    torch.manual_seed(0)
+    target, contexts = torch.rand(2, 3, 32, 64), torch.rand(2, 2, 3, 32, 64)
+    sched = {"lambda_r": 1.0, "temperature": None, "window": None}
+
+    def losses_at(normalization, factors=(1.0, 4.0)):
+        model = NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "pose_order": "temporal",
+                          "depth_normalization": normalization}).eval()
+        with torch.no_grad():
+            model.pose_net.pred.weight.mul_(100.0)  # a translation large enough for parallax
+        forward = model.depth_net.forward
+        out = []
+        for k in factors:
+            model.depth_net.forward = lambda image, k=k: {**(o := forward(image)), "inv_depth": [k * i for i in o["inv_depth"]]}
+            with torch.no_grad():
+                out.append(model(target, contexts, sched, context_offsets=(-1, 1))["photometric"])
+        return out
+
+    plain, normalized = losses_at(None), losses_at("mean_inverse")
+    assert normalized[0] == pytest.approx(normalized[1], rel=1e-5)
+    assert abs(plain[0] - plain[1]) > 1e-3 * plain[0], plain
+    with pytest.raises(ValueError, match="model.depth_normalization: expected null or 'mean_inverse', got 'median'"):
+        NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "depth_normalization": "median"})
+    assert load_config(None, fast=False)["model"]["depth_normalization"] is None

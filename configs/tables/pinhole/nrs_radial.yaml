@@ -17,6 +17,9 @@ data:
     nod_deg: 3.0
 model:
   camera_mode: nrs_dummy
+  depth_normalization: mean_inverse   # the loss warps with depth scaled to a mean inverse depth of 1: without
+                                     # it RS-L's depth ran to max_depth in both seeds after the pose-order fix
+                                     # (docs/learning_the_ray_surface.md, "The pinhole RS-L row's depth went to max_depth")
   ray_residual: radial
 train:
   steps: 1000

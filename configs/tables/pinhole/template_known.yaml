@@ -15,6 +15,9 @@ data:
     nod_deg: 3.0         # camera model observable (nrs_lite.synth.drive)
 model:
   camera_mode: template_known
+  depth_normalization: mean_inverse   # the loss warps with depth scaled to a mean inverse depth of 1: without
+                                     # it RS-L's depth ran to max_depth in both seeds after the pose-order fix
+                                     # (docs/learning_the_ray_surface.md, "The pinhole RS-L row's depth went to max_depth")
 train:
   steps: 1000
   checkpoint_every: 100
