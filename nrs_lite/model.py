@@ -160,7 +160,9 @@ class NRSModel(nn.Module):
     only, experimental: ``vertical`` ties each row's residual to its mirror row's, a camera symmetric
     about its horizontal centre line), ``mask_candidates`` (ray
     surfaces: the loss's ``target_mask`` also limits which context pixels eq. 10 may associate a
-    point with, default True), and, filled in from the data
+    point with, default True), ``depth_normalization`` (null: the loss warps with the predicted depth, the
+    paper; ``mean_inverse``: with each image's depth scaled to a mean inverse depth of 1, Wang et al.
+    2018, see :meth:`forward`), and, filled in from the data
     by the trainer, ``camera`` (the meta.json camera dict or None). ``true_rays``/``true_valid``
     (3,H,W)/(1,H,W) are needed by ``oracle`` without an analytic camera; they are stored as
     buffers so a checkpoint is self-contained.
@@ -485,8 +487,9 @@ class NRSModel(nn.Module):
         norm = None
         if self.depth_normalization == "mean_inverse":
             # Wang et al. 2018: the loss sees depth scaled to a mean inverse depth of 1 per image (over
-            # the loss's pixels), so the depth/translation scale is fixed and no global change of the
-            # depth (all of it far, or a drifting scale) can take the parallax out of the warp
+            # the loss's pixels), so the translation alone sets the scale and no global change of the
+            # depth (all of it far, or a drifting scale) can take the parallax out of the warp; the
+            # network's own scale is then free (docs/learning_the_ray_surface.md, session 15)
             inv0 = 1.0 / pred["depth_scales"][0]
             m = mask.to(inv0.dtype)
             norm = (inv0 * m).sum(dim=(2, 3), keepdim=True) / m.sum(dim=(2, 3), keepdim=True).clamp(min=1)
