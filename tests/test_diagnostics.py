@@ -73,7 +73,6 @@ def test_pose_direction_tells_a_reversed_translation(drive):
 
 
 def test_pose_direction_rotation_gain_is_one_for_the_truth_and_minus_one_turned_back(drive):
-    import torch
 
     dataset = SequenceDataset(drive.parent, sequences=["train"], context=(-1, 1))
     truth = {}  # the true pose of every (target, context) pair, found by the images
@@ -102,24 +101,13 @@ def test_pose_direction_rotation_gain_is_one_for_the_truth_and_minus_one_turned_
         assert back[offset][2] == pytest.approx(2 * back[offset][3], rel=1e-3)
 
 
-def _true_geometry_model(dataset, batch, reverse_translation: bool):
-    """An oracle NRSModel (the data's fisheye) whose depth network answers the true range and whose
-    pose network the true pose of each context (its translation negated with ``reverse_translation``)."""
-    import torch
-
+def _true_pose_model(dataset, batch, reverse_translation: bool):
+    """An oracle NRSModel (the data's fisheye) whose pose network answers the true pose of each context
+    (its translation negated with ``reverse_translation``)."""
     from nrs_lite.model import NRSModel
 
     model = NRSModel({"camera_mode": "oracle", "height": 64, "width": 96, "camera": dataset.meta("train")["camera"],
                       "pose_order": "temporal"})
-    true_range = batch["depth"].reshape(-1, 1, 64, 96).float()
-    forward = model.depth_net.forward
-
-    def depth_forward(image):
-        out = forward(image)
-        out["inv_depth"] = [1.0 / true_range.clamp(0.1, 100.0)]
-        return out
-
-    model.depth_net.forward = depth_forward
 
     def pose(target, context, offset):
         T = batch["T_ctx_from_tgt"][:, (-1, 1).index(offset)].float().clone()
@@ -142,8 +130,13 @@ def test_depth_use_tells_a_warp_that_needs_its_depth_from_one_that_does_not(driv
     batch = _collate([dataset[i] for i in range(len(dataset))])
     assert all(k == "range" for k in batch["depth_kind"])
     sched = {"lambda_r": 1.0, "temperature": None, "window": None}
-    right = mod.depth_use(_true_geometry_model(dataset, batch, False), batch, sched, (-1, 1))
-    wrong = mod.depth_use(_true_geometry_model(dataset, batch, True), batch, sched, (-1, 1))
+    true_inv = 1.0 / batch["depth"].reshape(-1, 1, 64, 96).float().clamp(0.1, 100.0)
+    result = {}
+    for reverse in (False, True):  # the depth network answers the true range
+        model = _true_pose_model(dataset, batch, reverse)
+        with mod.depth_replaced(model, lambda image, inv: [true_inv]):
+            result[reverse] = mod.depth_use(model, batch, sched, (-1, 1))
+    right, wrong = result[False], result[True]
     assert right["far"] > 1.2 * right["predicted"], right
     assert right["true"] == pytest.approx(right["predicted"], rel=1e-4)  # the prediction is the true range
     assert wrong["far"] < wrong["predicted"], wrong

@@ -324,7 +324,6 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     assert "±" not in (results / "fisheye.md").read_text()
 
 
-
 def _children(pid: int) -> list[int]:
     """Worker processes of ``pid`` (multiprocessing's spawned interpreters; Linux /proc)."""
     out = []
