@@ -6,6 +6,7 @@ writes ``metrics.json``::
 
     {"depth": {abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3, "kind": "range" | "z_depth"},
      "depth_constant": {...},              # median-scaled constant-depth baseline, same pixels
+     "depth_z": {..., "kind": "z_depth"},  # range ground truth with true rays: the same in z-depth
      "abs_rel_vs_constant": float,         # depth abs_rel / constant abs_rel (learning: <= 0.6)
      "pose": {"snippet_ate_mean", "snippet_ate_std", "n_snippets",
               "trajectory_ate_rmse", "trajectory_scale"},          # where poses exist
@@ -23,7 +24,13 @@ pose) and ``samples.npz``
 Protocol (the paper's, sec. 4): depth up to 80 m with per-image median scaling, evaluated in the
 ground truth's own kind -- the model predicts range along its rays (eq. 7), which is converted
 to z-depth with the predicted rays (``z = D * Q_z``) when the data holds z-depth; pixels outside
-the camera's valid mask (e.g. the mirror's ring of a catadioptric camera) are excluded. For a
+the camera's valid mask (e.g. the mirror's ring of a catadioptric camera) are excluded. Where the
+ground truth is range and the data has its true rays, ``depth_z`` evaluates the same frames in
+z-depth as KITTI's ground truth is (the paper's Table 1): the truth's ``z = D Q_z`` with the true
+rays against the prediction's with its own rays, i.e. the z coordinate of each predicted 3D point
+(only for forward-facing cameras, every valid true ray within 80 degrees of the axis). Under
+forward motion the focal length hardly shows in the image flow, so a learned camera can be off by
+a pixel aspect that the range feels (its rays' lengths differ) and z-depth does not. For a
 non-central camera (the synthetic underwater port) the true range starts at each ray's own
 origin while the model's starts at its single centre; that small offset counts as error. Odometry:
 the pose network's ``T_{i+1 from i}`` for consecutive frames, chained, cut into 5-frame snippets
@@ -35,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 
@@ -44,6 +52,7 @@ import torch
 from nrs_lite import metrics
 
 N_SAMPLES = 4  # frames kept in samples.npz for figures
+FORWARD_COS = math.cos(math.radians(80.0))  # depth_z only where every true ray is within 80 deg of the axis
 
 
 def parse_frames(spec) -> list[int] | None:
@@ -127,7 +136,7 @@ def evaluate_model(
     if hasattr(model, "eval"):
         model.eval()
 
-    depth_rows, const_rows = [], []
+    depth_rows, const_rows, z_rows = [], [], []
     depth_kind = None
     angles, ray_pairs = [], []  # ray pairs kept (on CPU) for the rotation alignment
     moments = metrics.RaySurfaceMoments()
@@ -148,6 +157,10 @@ def evaluate_model(
         if valid is not None:
             cv_mask = valid[0] if cv_mask is None else cv_mask & valid[0]
 
+        true_rays = None
+        if "rays" in batch[0]:
+            true_rays = torch.stack([b["rays"] for b in batch]).to(device, torch.float64)
+
         if "depth" in batch[0]:
             kind = batch[0].get("depth_kind") or "range"
             if depth_kind is not None and kind != depth_kind:
@@ -163,14 +176,22 @@ def evaluate_model(
             const_rows.append(
                 metrics.depth_errors_per_image(torch.ones_like(gt), gt, min_depth, max_depth, True, crop=pixels)
             )
+            if kind == "range" and true_rays is not None and z_rows is not None:
+                true_z = torch.nn.functional.normalize(true_rays, dim=1)[:, 2:3]
+                if bool((true_z[pixels] >= FORWARD_COS).all()):  # z-depth needs a forward-facing camera
+                    z_rows.append(
+                        metrics.depth_errors_per_image(depth * rays[:, 2:3], gt * true_z, min_depth, max_depth,
+                                                       True, crop=pixels)
+                    )
+                else:
+                    z_rows = None  # a ray more than 80 deg off the axis (a fisheye): no z-depth for this data
             for j in range(min(len(batch), N_SAMPLES - len(samples["image"]))):
                 samples["image"].append(images[j].float().cpu().numpy())
                 samples["gt_depth"].append(gt[j, 0].float().cpu().numpy())
                 samples["pred_depth"].append(evaluated[j, 0].float().cpu().numpy())
                 samples["valid"].append(valid[j, 0].cpu().numpy() if valid is not None else np.ones(shape, bool))
 
-        if "rays" in batch[0]:
-            true_rays = torch.stack([b["rays"] for b in batch]).to(device, torch.float64)
+        if true_rays is not None:
             angles.append(metrics.ray_angles_deg(rays, true_rays, mask=valid))
             if len(ray_pairs) < 16:  # the first 16 batches: plenty to estimate one global rotation
                 ray_pairs.append((rays.cpu(), true_rays.cpu(), None if valid is None else valid.cpu()))
@@ -194,6 +215,8 @@ def evaluate_model(
         result["depth"] = _mean_rows(depth_rows, depth_kind)
         result["depth_constant"] = _mean_rows(const_rows, depth_kind)
         result["abs_rel_vs_constant"] = result["depth"]["abs_rel"] / result["depth_constant"]["abs_rel"]
+    if z_rows:
+        result["depth_z"] = _mean_rows(z_rows, "z_depth")
     if traj["gt"]:
         result.update(_odometry(traj, out_dir))
     if angles:

@@ -73,6 +73,8 @@ METRIC_NAMES = {
     "rmse": "RMSE",
     "rmse_log": "RMSE log",
     "a1": "d<1.25",
+    "abs_rel_z": "Abs Rel (z-depth)",
+    "a1_z": "d<1.25 (z-depth)",
     "a2": "d<1.25^2",
     "a3": "d<1.25^3",
     "snippet_ate_mean": "ATE (5-frame)",
@@ -308,6 +310,9 @@ def flatten(result: dict) -> dict:
         out["depth_kind"] = result["depth"].get("kind")
         out["abs_rel_constant"] = result["depth_constant"]["abs_rel"]
         out["abs_rel_vs_constant"] = result["abs_rel_vs_constant"]
+    for k, v in (result.get("depth_z") or {}).items():  # the same frames in z-depth (forward cameras)
+        if k != "kind":
+            out[f"{k}_z"] = v
     for k, v in (result.get("pose") or {}).items():
         out[k] = v
     for group in ("rays", "rays_aligned"):
@@ -605,6 +610,7 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
     data_line = ", ".join(f"{name}: {v['frames']} frames" for name, v in seqs.items())
     size = next(iter(seqs.values()), {})
     steps = sorted({r["steps"] for r in rows})
+    kind = rows[0].get("depth_kind") if rows else ""
     lines += [
         f"- data: {summary['data']} {syn.get('camera', '')} ({data_line}); training on the other sequences, "
         f"evaluation on the held-out `{summary['config']['data'].get('val_sequence')}` drive",
@@ -612,9 +618,16 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         f"(batch {rows[0].get('batch_size', '') if rows else ''}); wall time: {summary['wall_s'] / 60:.1f} min "
         "(training + evaluation, all rows)",
         f"- paper: {summary.get('paper_source')}",
-        f"- depth: per-image median scaling, up to 80 m, evaluated as `{rows[0].get('depth_kind') if rows else ''}` "
-        "(range along the ray); `const. Abs Rel` is a median-scaled constant-depth prediction on the same pixels",
+        f"- depth: per-image median scaling, up to 80 m, evaluated as `{kind}`"
+        + (" (range along the ray)" if kind == "range" else "")
+        + "; `const. Abs Rel` is a median-scaled constant-depth prediction on the same pixels",
     ]
+    if any(c.endswith("_z") for c in cols):
+        lines.append(
+            "- `(z-depth)` columns: the same pixels in z-depth, the kind of KITTI's ground truth (the paper's Table 1): "
+            "the true range times the true ray's z against the prediction's 3D points' z (its range times its own "
+            "ray's z); a learned camera's pixel aspect, which forward motion hardly shows, changes range, not z"
+        )
     seeds = sorted({len(r.get("seeds") or [0]) for r in rows})
     if seeds != [1]:
         lines.append(

@@ -151,6 +151,47 @@ def test_z_depth_ground_truth_is_compared_in_z(tmp_path):
     assert wrong["abs_rel"] > 0.01
 
 
+class AspectModel(TruthModel):
+    """A camera with the wrong pixel aspect (fy 4 instead of 6) whose depth puts every 3D point at
+    the true z: what forward motion cannot tell apart (the range differs, the z-depth does not)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        wrong = cameras.Pinhole(6.0, 4.0, (W - 1) / 2, (H - 1) / 2, H, W).rays()[0].double()
+        self.ranges = self.ranges * self.rays[2] / wrong[2]  # same z along the wrong rays
+        self.rays = wrong
+
+
+def test_depth_z_is_the_z_of_the_predicted_points(seq):
+    root, ranges, rays, poses = seq
+    valid = np.load(root / "valid.npy") > 0
+    model = AspectModel(root, ranges, rays, poses, depth_scale=2.0)
+    m = evaluate.evaluate_model(model, evaluate.open_sequence(root), progress=False)
+    assert m["depth"]["kind"] == "range" and m["depth_z"]["kind"] == "z_depth"
+    assert m["depth"]["abs_rel"] > 0.01  # the ranges along the wrong rays are off...
+    assert m["depth_z"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)  # ...their points' z are not
+    # an imperfect prediction: the evaluation's z-depth errors equal the same metrics computed here
+    model = TruthModel(root, ranges, rays, poses, top_rows=3)
+    m = evaluate.evaluate_model(model, evaluate.open_sequence(root), progress=False)
+    pred = np.where(ranges > 0, ranges, 5.0)
+    pred[:, :3] *= 3.0
+    frames = slice(0, N - 1)  # the last frame has no successor and is not evaluated
+    want = metrics.depth_metrics(pred[frames] * rays[2], ranges[frames] * rays[2], crop=valid)
+    for k in ("abs_rel", "sq_rel", "rmse", "a1"):
+        assert m["depth_z"][k] == pytest.approx(want[k], rel=1e-5)
+    assert m["depth_z"]["abs_rel"] != pytest.approx(m["depth"]["abs_rel"], rel=1e-3)
+
+
+def test_no_depth_z_for_a_camera_that_sees_sideways(tmp_path):
+    root = tmp_path / "wide"
+    ranges, rays, poses = write_sequence(root)
+    wide = cameras.Pinhole(0.5, 0.5, (W - 1) / 2, (H - 1) / 2, H, W).rays()[0].numpy().astype(np.float32)
+    np.save(root / "rays.npy", wide)  # edge rays ~85 deg off the axis
+    model = TruthModel(root, ranges, wide, poses)
+    m = evaluate.evaluate_model(model, evaluate.open_sequence(root), progress=False)
+    assert "depth" in m and "depth_z" not in m
+
+
 def test_constant_model_equals_constant_baseline_and_noisy_poses_score(seq):
     root, ranges, rays, poses = seq
     model = TruthModel(root, ranges, rays, poses, constant=True, pose_noise=0.3)

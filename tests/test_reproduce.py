@@ -90,6 +90,7 @@ def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monke
             "wall_s",
         } <= set(r)
         assert r["steps"] == 2 and r["paper"]["abs_rel"] > 0
+        assert "abs_rel_z" not in r  # a 190-degree fisheye has no z-depth evaluation
     assert table["rows"][0]["camera_mode"] == "pinhole_dummy"
     assert table["config"]["data"]["synthetic"]["size"] == [32, 64]
     row = json.loads((results / "fisheye" / "pinhole_dummy" / "metrics.json").read_text())
@@ -280,6 +281,11 @@ def test_aggregate_reports_mean_std_median_and_every_seed():
     assert row["abs_rel_std"] == pytest.approx(float(np.std([0.3, 3.6, 0.6], ddof=1)))
     assert row["ate_median"] == pytest.approx(0.06) and row["depth_kind"] == "range"
     assert "abs_rel_median" not in reproduce.aggregate([result(0.3, 0.05)])  # one seed: the plain numbers
+    # the z-depth evaluation of a forward camera becomes the `<metric>_z` columns
+    z = result(0.3, 0.05)
+    z["depth_z"] = {"kind": "z_depth", "abs_rel": 0.2, "a1": 0.7}
+    flat = reproduce.flatten(z)
+    assert flat["abs_rel_z"] == 0.2 and flat["a1_z"] == 0.7 and flat["abs_rel"] == 0.3 and "kind_z" not in flat
 
 
 def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path, capsys, monkeypatch):
