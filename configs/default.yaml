@@ -44,6 +44,14 @@ model:
   depth_normalization: null  # null: the loss warps with the predicted depth (the paper); mean_inverse: with each
                          # image's depth scaled to a mean inverse depth of 1 (Wang et al. 2018), fixing the depth/
                          # translation scale (NRSModel.forward)
+  normalized_depth: null # with depth_normalization: the mean inverse depth the loss sees is 1/this; null = 1 (Wang et al.)
+  depth_level_weight: null  # with depth_normalization: weight of (log mean inverse depth - log 1/init_depth)^2 per
+                         # image, holding the level the normalised loss cannot see (init_depth null: sqrt(min*max));
+                         # null = none (PH-K's seed 2 saturated at max_depth without it)
+  init_depth: null       # metres the untrained depth network predicts (its heads' bias); null = the sigmoid's midpoint,
+                         # 2/(1/min_depth + 1/max_depth) = 0.2 m (monodepth2), a factor 2 above min_depth
+  pose_init: null        # null: PoseNet's output conv random (Zhou et al.); zero: it starts at zero, no motion, so the
+                         # translation's direction comes from the first gradients, not from a random initial output
   num_scales: 1          # multi-scale depth outputs in the loss (monodepth2 uses 4; 1 is ~2x faster)
   pretrained: false      # ImageNet ResNet18 weights (need the torchvision cache or a network)
   ray_residual: decoder  # nrs_known / nrs_dummy: decoder = per-frame tanh residual from the ray decoder (the paper);
@@ -81,6 +89,8 @@ train:
   ssim_alpha: 0.85       # alpha of eq. 5
   smooth_weight: 0.001   # lambda_d of eq. 4
   automask: true         # monodepth2 auto-masking of static pixels
+  automask_from: null    # step from which auto-masking is on (null = the first, monodepth2); before it every pixel
+                         # counts, so the random initial motion cannot select the pixels that confirm it
   checkpoint_every: 200  # steps between checkpoints (always one at the end)
   log_every: 10          # steps between rows of losses.csv
   num_workers: 0         # DataLoader workers (0 keeps runs bit-for-bit repeatable and resumable)

@@ -193,6 +193,20 @@ class NRSModel(nn.Module):
         self.depth_normalization = self.config.get("depth_normalization")
         if self.depth_normalization not in (None, "mean_inverse"):
             raise ConfigError(f"model.depth_normalization: expected null or 'mean_inverse', got {self.depth_normalization!r}")
+        init_depth = self.config.get("init_depth")
+        if init_depth is not None and not isinstance(init_depth, (int, float)):
+            raise ConfigError(f"model.init_depth: expected null or a depth in metres, got {init_depth!r}")
+        self.init_depth = None if init_depth is None else float(init_depth)
+        self.normalized_depth = self.config.get("normalized_depth")
+        if self.normalized_depth is not None and (not isinstance(self.normalized_depth, (int, float)) or self.normalized_depth <= 0):
+            raise ConfigError(f"model.normalized_depth: expected null or a depth > 0 in metres, got {self.normalized_depth!r}")
+        self.depth_level_weight = self.config.get("depth_level_weight")
+        if self.depth_level_weight is not None and (not isinstance(self.depth_level_weight, (int, float))
+                                                    or self.depth_level_weight < 0):
+            raise ConfigError(f"model.depth_level_weight: expected null or a weight >= 0, got {self.depth_level_weight!r}")
+        pose_init = self.config.get("pose_init")
+        if pose_init not in (None, "zero"):
+            raise ConfigError(f"model.pose_init: expected null or 'zero', got {pose_init!r}")
         self.mask_candidates = self.config.get("mask_candidates", True)
         if not isinstance(self.mask_candidates, bool):
             raise ConfigError(f"model.mask_candidates: expected true or false, got {self.mask_candidates!r}")
@@ -220,8 +234,9 @@ class NRSModel(nn.Module):
         self.depth_net = DepthRayNet(
             min_depth=float(self.config.get("min_depth", 0.1)), max_depth=float(self.config.get("max_depth", 100.0)),
             num_scales=int(self.config.get("num_scales", 1)), ray_surface=learned and residual == "decoder",
-            intrinsics=mode == "pinhole_learned", pretrained=bool(self.config.get("pretrained", False)))
-        self.pose_net = PoseNet()
+            intrinsics=mode == "pinhole_learned", pretrained=bool(self.config.get("pretrained", False)),
+            init_depth=None if init_depth is None else float(init_depth))
+        self.pose_net = PoseNet(zero_init=pose_init == "zero")
         self.register_buffer("lambda_r", torch.tensor(1.0))
         self.known = None  # (fx, fy, cx, cy) floats of a known pinhole
         if mode in ("pinhole_known", "template_known", "nrs_known"):
@@ -485,7 +500,7 @@ class NRSModel(nn.Module):
                                             target_mask=mask, alpha=alpha, automask=automask), synths
 
         norm = None
-        if self.depth_normalization == "mean_inverse":
+        if self.depth_normalization == "mean_inverse" or self.depth_level_weight:
             # Wang et al. 2018: the loss sees depth scaled to a mean inverse depth of 1 per image (over
             # the loss's pixels), so the translation alone sets the scale and no global change of the
             # depth (all of it far, or a drifting scale) can take the parallax out of the warp; the
@@ -493,6 +508,19 @@ class NRSModel(nn.Module):
             inv0 = 1.0 / pred["depth_scales"][0]
             m = mask.to(inv0.dtype)
             norm = (inv0 * m).sum(dim=(2, 3), keepdim=True) / m.sum(dim=(2, 3), keepdim=True).clamp(min=1)
+        level = None
+        if self.depth_level_weight:
+            # the level anchor: the loss above is blind to each depth map's level, so nothing else holds
+            # it where the sigmoid has a gradient (PH-K's seed 2 saturated at max_depth); pull each
+            # image's mean inverse depth towards that of model.init_depth (null: sqrt(min * max), the
+            # middle of the sigmoid's range in log depth). A gauge, not a prior: the warp does not change.
+            net = self.depth_net
+            ref = self.init_depth if self.init_depth is not None else math.sqrt(net.min_depth * net.max_depth)
+            level = (norm.log() + math.log(ref)).pow(2).mean()
+        if self.depth_normalization != "mean_inverse":
+            norm = None
+        elif self.normalized_depth is not None:
+            norm = norm * float(self.normalized_depth)
         for s, depth in enumerate(pred["depth_scales"]):
             if norm is not None:
                 depth = depth * norm
@@ -517,5 +545,7 @@ class NRSModel(nn.Module):
         n = len(pred["depth_scales"])
         photo, smooth = photo / n, smooth / n
         loss = losses.total_loss(photo, smooth, smooth_weight) + ray_photo / n
+        if level is not None:
+            loss = loss + float(self.depth_level_weight) * level
         return {"loss": loss, "photometric": float(photo.detach()), "smoothness": float(smooth.detach()),
                 "pred": pred, "synth": first[0], "mask": first[1], "T_ctx_from_tgt": Ts}

@@ -167,6 +167,9 @@ class DepthRayNet(nn.Module):
         ray_surface: build the ray-surface decoder (tanh residual ``Qr``, full resolution).
         intrinsics: build an :class:`IntrinsicsHead` (``pinhole_learned``).
         pretrained: ImageNet weights for the encoder (see :class:`ResNetEncoder`).
+        init_depth: metres; the depth heads' biases are set so that the untrained network predicts
+            about this depth (the logit of its sigmoid value). None = bias 0, the sigmoid's midpoint
+            ``2 / (1/min + 1/max)`` (monodepth2: 0.2 m for 0.1-100 m, a factor 2 above ``min_depth``).
 
     ``forward(image)`` returns a dict:
         ``inv_depth``: list of (B,1,H/2**s,W/2**s), ``depth``: the same as depth (1/inv_depth),
@@ -176,13 +179,22 @@ class DepthRayNet(nn.Module):
     """
 
     def __init__(self, min_depth: float = 0.1, max_depth: float = 100.0, num_scales: int = 4,
-                 ray_surface: bool = True, intrinsics: bool = False, pretrained: bool = False):
+                 ray_surface: bool = True, intrinsics: bool = False, pretrained: bool = False,
+                 init_depth: float | None = None):
         super().__init__()
         if not 0 < min_depth < max_depth:
             raise ValueError(f"depth range: expected 0 < min_depth < max_depth, got {min_depth}, {max_depth}")
         self.min_depth, self.max_depth = float(min_depth), float(max_depth)
         self.encoder = ResNetEncoder(pretrained=pretrained)
         self.depth_decoder = Decoder(out_channels=1, num_scales=num_scales)
+        if init_depth is not None:
+            if not min_depth < init_depth < max_depth:
+                raise ValueError(f"init_depth: expected a depth between min_depth {min_depth} and max_depth "
+                                 f"{max_depth}, got {init_depth}")
+            lo, hi = 1.0 / self.max_depth, 1.0 / self.min_depth
+            s = (1.0 / init_depth - lo) / (hi - lo)
+            for head in self.depth_decoder.heads:
+                nn.init.constant_(head.bias, math.log(s / (1.0 - s)))
         self.ray_decoder = Decoder(out_channels=3, num_scales=1) if ray_surface else None
         if self.ray_decoder is not None:
             # zero-initialised head: Qr = 0 at the start, so Q = Q0 whatever lambda_r is; the
@@ -216,9 +228,14 @@ class PoseNet(nn.Module):
     3, ...), a 1x1 conv to 6 channels and a global average, scaled by 0.01 as in the original.
     Output (B,6) = (tx, ty, tz, rx, ry, rz): translation and Euler angles (radians) of the
     transform ``T_ctx_from_tgt`` (target-frame points into the context frame, eq. 1).
+
+    ``zero_init=True`` starts the output conv at zero (weights and bias): the untrained network
+    predicts no motion, as a spatial transformer's localisation net starts at the identity, so the
+    translation's direction comes from the loss's first gradients instead of the random initial
+    output (which can point backwards, docs/learning_the_ray_surface.md).
     """
 
-    def __init__(self, scale: float = 0.01):
+    def __init__(self, scale: float = 0.01, zero_init: bool = False):
         super().__init__()
         planes = (16, 32, 64, 128, 256, 256, 256)
         kernels = (7, 5, 3, 3, 3, 3, 3)
@@ -229,6 +246,9 @@ class PoseNet(nn.Module):
             cin = cout
         self.convs = nn.Sequential(*layers)
         self.pred = nn.Conv2d(cin, 6, kernel_size=1)
+        if zero_init:
+            nn.init.zeros_(self.pred.weight)
+            nn.init.zeros_(self.pred.bias)
         self.scale = scale
 
     def forward(self, target: torch.Tensor, context: torch.Tensor) -> torch.Tensor:

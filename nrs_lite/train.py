@@ -147,6 +147,9 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
                          ("schedules.surface_centers_from", cfg["schedules"].get("surface_centers_from"))):
         if value is not None and (isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value <= 1)):
             raise ConfigError(f"{where}: expected null or a fraction of training in [0, 1], got {value!r}")
+    start = tr.get("automask_from")
+    if start is not None and (isinstance(start, bool) or not isinstance(start, int) or start < 0):
+        raise ConfigError(f"train.automask_from: expected null or a step >= 0, got {start!r}")
     if isinstance(factor, bool) or not (isinstance(factor, (int, float)) and factor > 0):
         raise ConfigError(f"train.lr_decay_factor: expected a positive number, got {factor!r}")
     pitch_of = (cfg["schedules"].get("temperature") or {}).get("pitch_of")
@@ -490,6 +493,20 @@ class Trainer:
         batch["net_image"], batch["net_context"] = net_in, net_ctx
         return batch
 
+    def _automask_now(self) -> bool:
+        """``train.automask``, switched on only from step ``train.automask_from`` on (null: from the first).
+
+        Auto-masking keeps the pixels that the current warp explains better than no motion at all.
+        At the start that is a selection by the random initial motion, and the loss on those pixels
+        confirms it: the translation can train reversed and stay so (docs/learning_the_ray_surface.md,
+        "Auto-masking at the start confirms the initial motion"). A warm-up of a few steps without the
+        mask lets every pixel choose the translation's direction first. It is counted in steps, not as a
+        fraction of training: it is about the first updates, whatever the run's length.
+        """
+        tr = self.cfg["train"]
+        start = tr.get("automask_from")
+        return bool(tr["automask"]) and (start is None or self.step >= int(start))
+
     def train_step(self, batch: dict) -> dict:
         tr = self.cfg["train"]
         sched = self.schedules.at()
@@ -501,7 +518,7 @@ class Trainer:
                        net_input=batch["net_image"].to(dev), net_contexts=batch["net_context"].to(dev),
                        target_mask=None if mask is None else mask.to(dev), flipped=batch["flipped"].to(dev),
                        alpha=float(tr["ssim_alpha"]), smooth_weight=float(tr["smooth_weight"]),
-                       automask=bool(tr["automask"]),
+                       automask=self._automask_now(),
                        context_offsets=tuple(self.cfg["data"]["context"]))
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()

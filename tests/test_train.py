@@ -4,6 +4,7 @@ Tiny sizes: one 32x64 fisheye drive of 6 frames generated once for the whole mod
 """
 
 import csv
+import math
 import os
 import subprocess
 import sys
@@ -817,3 +818,99 @@ def test_depth_normalization_fixes_the_depth_translation_scale():
     with pytest.raises(ValueError, match="model.depth_normalization: expected null or 'mean_inverse', got 'median'"):
         NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "depth_normalization": "median"})
     assert load_config(None, fast=False)["model"]["depth_normalization"] is None
+
+
+def test_init_depth_and_zero_pose_init_set_what_the_untrained_networks_predict():
+    # model.init_depth: the depth heads' bias puts the untrained network's depth near the given value
+    # (default: the sigmoid's midpoint 2 / (1/min + 1/max)); model.pose_init zero: no initial motion,
+    # while the output conv still gets a gradient from the first step
+    from nrs_lite.networks import DepthRayNet, PoseNet
+    torch.manual_seed(0)
+    image = torch.rand(2, 3, 64, 96)
+    with torch.no_grad():
+        plain = DepthRayNet(ray_surface=False)(image)["depth"][0].median()
+        mid = DepthRayNet(ray_surface=False, init_depth=3.0)(image)["depth"][0].median()
+    assert 0.75 * 0.1998 < float(plain) < 1.33 * 0.1998
+    assert 0.75 * 3.0 < float(mid) < 1.33 * 3.0
+    with pytest.raises(ValueError, match="init_depth: expected a depth between min_depth 0.1 and max_depth 100.0, got 200"):
+        DepthRayNet(ray_surface=False, init_depth=200)
+    net = PoseNet(zero_init=True)
+    out = net(image, image.flip(-1))
+    assert torch.equal(out, torch.zeros(2, 6))
+    (out * torch.arange(6.0)).sum().backward()
+    assert net.pred.weight.grad.abs().sum() > 0
+    assert PoseNet()(image, image.flip(-1)).abs().sum() > 0  # the default stays random (Zhou et al.)
+    cfg = {"camera_mode": "pinhole_dummy", "height": 32, "width": 64}
+    with pytest.raises(ValueError, match="model.pose_init: expected null or 'zero', got 'identity'"):
+        NRSModel({**cfg, "pose_init": "identity"})
+    with pytest.raises(ValueError, match="model.init_depth: expected null or a depth in metres, got 'far'"):
+        NRSModel({**cfg, "init_depth": "far"})
+    defaults = load_config(None, fast=False)["model"]
+    assert defaults["init_depth"] is None and defaults["pose_init"] is None
+
+
+def test_normalized_depth_and_the_depth_level_anchor():
+    # model.normalized_depth r: under depth normalisation the loss warps with a mean inverse depth of
+    # 1/r, so a depth map that already has it warps as without normalisation; model.depth_level_weight
+    # w adds w * mean_b (log mean inverse depth_b - log 1/ref)^2, ref = init_depth or sqrt(min * max)
+    torch.manual_seed(0)
+    target, contexts = torch.rand(2, 3, 32, 64), torch.rand(2, 2, 3, 32, 64)
+    sched = {"lambda_r": 1.0, "temperature": None, "window": None}
+    cfg = {"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "pose_order": "temporal"}
+    plain = NRSModel(cfg).eval()
+    with torch.no_grad():
+        plain.pose_net.pred.weight.mul_(100.0)  # a translation large enough for parallax
+        inv = 1.0 / plain.predict(target)["depth_scales"][0]  # inverse range, what the normalisation averages
+    forward = plain.depth_net.forward
+    r = 0.7
+    scale = 1.0 / (r * inv.mean(dim=(2, 3), keepdim=True))  # each image's mean inverse depth -> 1/r
+
+    def run(model):
+        model.depth_net.forward = lambda image: {**(o := forward(image)), "inv_depth": [scale * i for i in o["inv_depth"]]}
+        with torch.no_grad():
+            return model(target, contexts, sched, context_offsets=(-1, 1), smooth_weight=1e-3)
+
+    base = run(plain)
+    normalized = NRSModel({**cfg, "depth_normalization": "mean_inverse", "normalized_depth": r}).eval()
+    normalized.load_state_dict(plain.state_dict())
+    assert run(normalized)["photometric"] == pytest.approx(base["photometric"], rel=1e-5)
+    to_one = NRSModel({**cfg, "depth_normalization": "mean_inverse"}).eval()
+    to_one.load_state_dict(plain.state_dict())
+    assert abs(run(to_one)["photometric"] - base["photometric"]) > 1e-3 * base["photometric"]
+    for ref, init in ((math.sqrt(0.1 * 100.0), None), (2.5, 2.5)):
+        anchored = NRSModel({**cfg, "depth_level_weight": 0.5, "init_depth": init}).eval()
+        with torch.no_grad():
+            for a, b in zip(anchored.parameters(), plain.parameters()):
+                a.copy_(b)
+        out = run(anchored)
+        level = ((1.0 / r) * torch.ones(2)).log().sub(math.log(1.0 / ref)).pow(2).mean()
+        expected = base["photometric"] + 1e-3 * base["smoothness"] + 0.5 * float(level)
+        assert float(out["loss"]) == pytest.approx(expected, rel=1e-5)
+    with pytest.raises(ValueError, match="model.depth_level_weight: expected null or a weight >= 0, got -1"):
+        NRSModel({**cfg, "depth_level_weight": -1})
+    with pytest.raises(ValueError, match="model.normalized_depth: expected null or a depth > 0 in metres, got 0"):
+        NRSModel({**cfg, "normalized_depth": 0})
+
+
+def test_automask_from_starts_auto_masking_after_its_fraction(data, tmp_path, monkeypatch):
+    # train.automask_from 2: steps 1-2 with every pixel (as train.automask false), 3-5 auto-masked;
+    # the first two steps' losses are those of a run without auto-masking
+    seen = []
+    forward = NRSModel.forward
+
+    def spy(self, *args, **kwargs):
+        seen.append(kwargs["automask"])
+        return forward(self, *args, **kwargs)
+
+    monkeypatch.setattr(NRSModel, "forward", spy)
+    Trainer(tiny(data, tmp_path / "warm", **{"train.automask_from": 2})).train()
+    assert seen == [False, False, True, True, True]
+    Trainer(tiny(data, tmp_path / "off", **{"train.automask": False})).train()
+    Trainer(tiny(data, tmp_path / "on")).train()
+    loss = {name: [float(r["loss"]) for r in read_log(tmp_path / name)] for name in ("warm", "off", "on")}
+    assert loss["warm"][:2] == pytest.approx(loss["off"][:2], rel=1e-6)
+    assert loss["warm"][0] != pytest.approx(loss["on"][0], rel=1e-6)
+    for bad in (0.5, -1, True):
+        with pytest.raises(ConfigError, match=f"train.automask_from: expected null or a step >= 0, got {bad}"):
+            Trainer(tiny(data, tmp_path / "bad", **{"train.automask_from": bad}))
+    assert load_config(None, fast=False)["train"]["automask_from"] is None
