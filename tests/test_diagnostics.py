@@ -141,3 +141,26 @@ def test_depth_use_tells_a_warp_that_needs_its_depth_from_one_that_does_not(driv
     assert right["true"] == pytest.approx(right["predicted"], rel=1e-4)  # the prediction is the true range
     assert wrong["far"] < wrong["predicted"], wrong
     assert wrong["far"] == pytest.approx(right["far"], rel=0.05)  # at max_depth the translation hardly matters
+
+
+def test_pose_race_probes_the_run_at_the_steps_asked_for(drive, tmp_path):
+    # bench/diagnostics/pose_race.py: a 3-step run probed at steps 1 and 3; its photometric loss is the
+    # trainer's own (losses.csv), the cosines and the depth quantiles are well formed
+    import csv
+
+    from nrs_lite.train import load_config
+
+    mod = _module("pose_race")
+    cfg = load_config(None, {"data.root": str(drive.parent), "out": str(tmp_path / "run"), "model.camera_mode": "oracle",
+                             "train.steps": 3, "train.batch_size": 2, "train.log_every": 1, "train.progress": False},
+                      fast=False)
+    lines = []
+    records = mod.race(cfg, [1, 3], every=1, printer=lines.append)
+    assert [r["step"] for r in records] == [1, 3] and len(lines) == 2
+    with open(tmp_path / "run" / "losses.csv", newline="") as f:
+        logged = {int(r["step"]): float(r["photometric"]) for r in csv.DictReader(f)}
+    for r in records:
+        assert r["photometric"] == pytest.approx(logged[r["step"]], rel=1e-6)
+        assert 0 < r["depth"][0] <= r["depth"][1] <= r["depth"][2]
+        assert set(r["offsets"]) == {-1, 1}
+        assert all(-1 <= c <= 1 and 0 <= rev <= 1 for c, rev in r["offsets"].values())

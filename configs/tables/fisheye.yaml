@@ -25,6 +25,8 @@ fast:                  # dotted overrides of every row's config under --fast (an
   train.checkpoint_every: 100
   data.synthetic.train_frames: 60
   data.synthetic.val_frames: 16
+  train.automask_from: 20  # 20 steps without auto-masking first: in 400 steps on 60 frames the oracle's and the
+                           # decoder's translations otherwise trained reversed (2026-12-17: oracle Abs Rel 1.058 -> 0.322)
 real:                  # --data real: one config per row (configs/real/, prepared with data_scripts/multifov.py)
   pinhole_dummy: configs/real/multifov_pinhole.yaml
   nrs_dummy: configs/real/multifov_nrs.yaml
