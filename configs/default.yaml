@@ -45,9 +45,9 @@ model:
                          # image's depth scaled to a mean inverse depth of 1 (Wang et al. 2018), fixing the depth/
                          # translation scale (NRSModel.forward)
   normalized_depth: null # with depth_normalization: the mean inverse depth the loss sees is 1/this; null = 1 (Wang et al.)
-  depth_level_weight: null  # with depth_normalization: weight of (log mean inverse depth - log 1/init_depth)^2 per
-                         # image, holding the level the normalised loss cannot see (init_depth null: sqrt(min*max));
-                         # null = none (PH-K's seed 2 saturated at max_depth without it)
+  depth_level_weight: null  # weight of (log mean inverse depth - log 1/init_depth)^2 per image (init_depth null:
+                         # sqrt(min*max)); with depth_normalization it holds the level the loss cannot see (PH-K's
+                         # seed 2 saturated at max_depth without it); without, it fixes depth's and translation's scale
   init_depth: null       # metres the untrained depth network predicts (its heads' bias); null = the sigmoid's midpoint,
                          # 2/(1/min_depth + 1/max_depth) = 0.2 m (monodepth2), a factor 2 above min_depth
   pose_init: null        # null: PoseNet's output conv random (Zhou et al.); zero: it starts at zero, no motion, so the

@@ -162,7 +162,10 @@ class NRSModel(nn.Module):
     surfaces: the loss's ``target_mask`` also limits which context pixels eq. 10 may associate a
     point with, default True), ``depth_normalization`` (null: the loss warps with the predicted depth, the
     paper; ``mean_inverse``: with each image's depth scaled to a mean inverse depth of 1, Wang et al.
-    2018, see :meth:`forward`), and, filled in from the data
+    2018, see :meth:`forward`; ``normalized_depth``: normalise to a mean inverse depth of 1/this instead),
+    ``depth_level_weight`` (a weight on each image's squared log mean inverse depth off that of
+    ``init_depth``, or of sqrt(min * max)), ``init_depth`` (the untrained depth, :class:`DepthRayNet`),
+    ``pose_init`` (``zero``: :class:`PoseNet` starts with no motion), and, filled in from the data
     by the trainer, ``camera`` (the meta.json camera dict or None). ``true_rays``/``true_valid``
     (3,H,W)/(1,H,W) are needed by ``oracle`` without an analytic camera; they are stored as
     buffers so a checkpoint is self-contained.
@@ -194,15 +197,16 @@ class NRSModel(nn.Module):
         if self.depth_normalization not in (None, "mean_inverse"):
             raise ConfigError(f"model.depth_normalization: expected null or 'mean_inverse', got {self.depth_normalization!r}")
         init_depth = self.config.get("init_depth")
-        if init_depth is not None and not isinstance(init_depth, (int, float)):
+        if init_depth is not None and (isinstance(init_depth, bool) or not isinstance(init_depth, (int, float))):
             raise ConfigError(f"model.init_depth: expected null or a depth in metres, got {init_depth!r}")
         self.init_depth = None if init_depth is None else float(init_depth)
         self.normalized_depth = self.config.get("normalized_depth")
-        if self.normalized_depth is not None and (not isinstance(self.normalized_depth, (int, float)) or self.normalized_depth <= 0):
+        if self.normalized_depth is not None and (isinstance(self.normalized_depth, bool) or not isinstance(
+                self.normalized_depth, (int, float)) or self.normalized_depth <= 0):
             raise ConfigError(f"model.normalized_depth: expected null or a depth > 0 in metres, got {self.normalized_depth!r}")
         self.depth_level_weight = self.config.get("depth_level_weight")
-        if self.depth_level_weight is not None and (not isinstance(self.depth_level_weight, (int, float))
-                                                    or self.depth_level_weight < 0):
+        if self.depth_level_weight is not None and (isinstance(self.depth_level_weight, bool) or not isinstance(
+                self.depth_level_weight, (int, float)) or self.depth_level_weight < 0):
             raise ConfigError(f"model.depth_level_weight: expected null or a weight >= 0, got {self.depth_level_weight!r}")
         pose_init = self.config.get("pose_init")
         if pose_init not in (None, "zero"):
@@ -510,10 +514,12 @@ class NRSModel(nn.Module):
             norm = (inv0 * m).sum(dim=(2, 3), keepdim=True) / m.sum(dim=(2, 3), keepdim=True).clamp(min=1)
         level = None
         if self.depth_level_weight:
-            # the level anchor: the loss above is blind to each depth map's level, so nothing else holds
-            # it where the sigmoid has a gradient (PH-K's seed 2 saturated at max_depth); pull each
-            # image's mean inverse depth towards that of model.init_depth (null: sqrt(min * max), the
-            # middle of the sigmoid's range in log depth). A gauge, not a prior: the warp does not change.
+            # the level anchor: under depth normalisation the loss is blind to each depth map's level, so
+            # nothing else holds it where the sigmoid has a gradient (PH-K's seed 2 saturated at
+            # max_depth); pull each image's mean inverse depth towards that of model.init_depth (null:
+            # sqrt(min * max), the middle of the sigmoid's range in log depth). There it is a gauge, not a
+            # prior (the warp does not change); without the normalisation it picks the scale that depth
+            # and translation share.
             net = self.depth_net
             ref = self.init_depth if self.init_depth is not None else math.sqrt(net.min_depth * net.max_depth)
             level = (norm.log() + math.log(ref)).pow(2).mean()

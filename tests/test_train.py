@@ -843,8 +843,9 @@ def test_init_depth_and_zero_pose_init_set_what_the_untrained_networks_predict()
     cfg = {"camera_mode": "pinhole_dummy", "height": 32, "width": 64}
     with pytest.raises(ValueError, match="model.pose_init: expected null or 'zero', got 'identity'"):
         NRSModel({**cfg, "pose_init": "identity"})
-    with pytest.raises(ValueError, match="model.init_depth: expected null or a depth in metres, got 'far'"):
-        NRSModel({**cfg, "init_depth": "far"})
+    for bad, shown in (("far", "'far'"), (True, "True")):
+        with pytest.raises(ValueError, match=f"model.init_depth: expected null or a depth in metres, got {shown}"):
+            NRSModel({**cfg, "init_depth": bad})
     defaults = load_config(None, fast=False)["model"]
     assert defaults["init_depth"] is None and defaults["pose_init"] is None
 
@@ -892,7 +893,7 @@ def test_normalized_depth_and_the_depth_level_anchor():
         NRSModel({**cfg, "normalized_depth": 0})
 
 
-def test_automask_from_starts_auto_masking_after_its_fraction(data, tmp_path, monkeypatch):
+def test_automask_from_starts_auto_masking_at_its_step(data, tmp_path, monkeypatch):
     # train.automask_from 2: steps 1-2 with every pixel (as train.automask false), 3-5 auto-masked;
     # the first two steps' losses are those of a run without auto-masking
     seen = []
