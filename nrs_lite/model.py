@@ -239,7 +239,7 @@ class NRSModel(nn.Module):
             min_depth=float(self.config.get("min_depth", 0.1)), max_depth=float(self.config.get("max_depth", 100.0)),
             num_scales=int(self.config.get("num_scales", 1)), ray_surface=learned and residual == "decoder",
             intrinsics=mode == "pinhole_learned", pretrained=bool(self.config.get("pretrained", False)),
-            init_depth=None if init_depth is None else float(init_depth))
+            init_depth=self.init_depth)
         self.pose_net = PoseNet(zero_init=pose_init == "zero")
         self.register_buffer("lambda_r", torch.tensor(1.0))
         self.known = None  # (fx, fy, cx, cy) floats of a known pinhole
