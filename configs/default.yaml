@@ -71,6 +71,9 @@ model:
                          # true matches lie > 5 px from it); surface = where the ray surface itself sees it
                          # (projection.surface_center: coarse full search + Gauss-Newton, sub-pixel at the true rays;
                          # experimental: no better in the joint runs measured so far, docs/learning_the_ray_surface.md)
+  oracle_projection: null  # camera_mode oracle: null = the data's analytic camera where meta.json has one; softmax =
+                         # its true rays (rays.npy) through eq. 10's softmax projection even then (what the projection
+                         # costs with the true camera; windows on the target pixel unless window_center: surface)
   mask_candidates: true  # ray surfaces: context pixels outside the data's valid.npy (a fisheye's image circle, a
                          # mirror mask) are no candidates of eq. 10 (before 2026-12-15 only the loss's target pixels were masked).
                          # Measured: fisheye unchanged; catadioptric depth 0.41 vs 0.44 but snippet ATE 0.09 vs 0.077 (README)

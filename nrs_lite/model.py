@@ -18,7 +18,8 @@ Camera modes (config key ``camera_mode``), the rows of the paper's tables:
 ``nrs_known``         RS-K: known-K template + learned residual, softmax projection
 ``nrs_dummy``         RS-L: dummy pinhole template + learned residual, softmax projection
 ``oracle``            the data's true camera: its analytic model (meta.json) when there is one,
-                      else its true ray field (rays.npy) with softmax projection
+                      else (or with ``model.oracle_projection: softmax``) its true ray field
+                      (rays.npy) with softmax projection
 ====================  ======================================================================
 
 The network predicts z-depth for the pinhole modes (eq. 2) and range along the ray for the
@@ -246,9 +247,18 @@ class NRSModel(nn.Module):
         if mode in ("pinhole_known", "template_known", "nrs_known"):
             self.known = _pinhole_params(meta, mode)
         self.analytic = None
+        # oracle_projection: null = the analytic model where meta.json has one; softmax = the true rays
+        # (rays.npy) through the softmax projection of eq. 10 even then: what the projection itself costs
+        oracle_projection = self.config.get("oracle_projection")
+        if oracle_projection not in (None, "softmax"):
+            raise ConfigError(f"model.oracle_projection: expected null or 'softmax', got {oracle_projection!r}")
+        if oracle_projection is not None and mode != "oracle":
+            raise ConfigError(f"model.oracle_projection: only for camera_mode oracle, got camera_mode {mode!r}")
         if mode == "oracle":
-            if meta and meta.get("model") in _ANALYTIC:
+            if meta and meta.get("model") in _ANALYTIC and oracle_projection is None:
                 self.analytic = dict(meta)
+            elif true_rays is None and oracle_projection is not None:
+                raise ConfigError("model.oracle_projection softmax: expected the data's true rays (rays.npy), got none")
             elif true_rays is None:
                 raise ConfigError(f"camera_mode oracle needs an analytic camera in meta.json or rays.npy, "
                                   f"got camera {None if not meta else meta.get('model')!r} and no rays")

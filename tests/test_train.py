@@ -915,3 +915,30 @@ def test_automask_from_starts_auto_masking_at_its_step(data, tmp_path, monkeypat
         with pytest.raises(ConfigError, match=f"train.automask_from: expected null or a step >= 0, got {bad}"):
             Trainer(tiny(data, tmp_path / "bad", **{"train.automask_from": bad}))
     assert load_config(None, fast=False)["train"]["automask_from"] is None
+
+
+def test_oracle_projection_softmax_puts_the_true_rays_through_the_soft_projection():
+    # model.oracle_projection softmax: the oracle keeps the data's true camera but projects with its rays
+    # (eq. 10) instead of the analytic model, so the two oracles differ only in the projection
+    from nrs_lite import cameras, zoo
+
+    zc = zoo.make_camera("fisheye", 64, 96)
+    meta, rays, valid = zc.to_meta(), zc.rays().float(), zc.valid_mask()
+    cfg = {"camera_mode": "oracle", "height": 64, "width": 96, "camera": meta}
+    image = torch.rand(1, 3, 64, 96)
+    analytic = NRSModel(cfg, true_rays=rays, true_valid=valid).predict(image)
+    soft = NRSModel({**cfg, "oracle_projection": "softmax"}, true_rays=rays, true_valid=valid).predict(image)
+    assert analytic["analytic"] and isinstance(analytic["camera"], cameras.KannalaBrandt)
+    assert not soft["analytic"] and isinstance(soft["camera"], cameras.RaySurface)
+    seen = valid.reshape(64, 96)
+    # the same camera: the zoo's rays agree with the Kannala-Brandt model of its meta.json
+    cos = (soft["rays"][0] * analytic["rays"][0]).sum(0)[seen]
+    assert float(cos.clamp(max=1).acos().max().rad2deg()) < 0.05
+    assert torch.equal(soft["camera"].valid_mask()[0, 0], seen)
+    with pytest.raises(ValueError, match="model.oracle_projection: expected null or 'softmax', got 'soft'"):
+        NRSModel({**cfg, "oracle_projection": "soft"}, true_rays=rays)
+    with pytest.raises(ValueError, match="model.oracle_projection: only for camera_mode oracle, got camera_mode 'nrs_dummy'"):
+        NRSModel({**cfg, "camera_mode": "nrs_dummy", "oracle_projection": "softmax"})
+    with pytest.raises(ValueError, match=r"model.oracle_projection softmax: expected the data's true rays \(rays.npy\), got none"):
+        NRSModel({**cfg, "oracle_projection": "softmax"})
+    assert load_config(None, fast=False)["model"]["oracle_projection"] is None
