@@ -19,6 +19,8 @@ Then write::
 
 Resumable: a row whose ``results/<table>/<row>/metrics.json`` was written with the same config
 is skipped; an interrupted row resumes from its checkpoint (``results/<table>/<row>/run``).
+``--rows id ...`` trains only those rows; the table it writes also shows the table's other rows that
+are already finished for the same seeds and config.
 ``--fast`` rows live in ``<row>-fast`` folders, so a fast demo never overwrites a full run.
 ``--jobs N`` trains N rows at once (of any of the selected tables), each in its own process with
 cores/N threads, longest rows first; a table is written when its last row is done.
@@ -222,6 +224,28 @@ def _read_json(path: Path):
         return None
 
 
+def _accepted_hashes(cfg: dict, done: dict | None) -> set:
+    """The config hashes under which a finished run counts as this config's."""
+    key = _hash_config(cfg)
+    same = {key, _hash_config(cfg, legacy=True)}  # rows finished before the hash named folders alone
+    if done is not None and isinstance(done.get("config"), dict) and _hash_config(done["config"]) == key:
+        same.add(done.get("config_hash"))  # the finished row's own config, hashed the current way, agrees
+    return same
+
+
+def finished_run(cfg: dict) -> dict | None:
+    """The metrics.json of a run of exactly this config when it is finished, else None (nothing runs)."""
+    row_dir = Path(cfg["out"]).parent
+    done = _read_json(row_dir / "metrics.json")
+    if done is None or done.get("config_hash") not in _accepted_hashes(cfg, done):
+        return None
+    key = _hash_config(cfg)
+    if done["config_hash"] != key:  # migrate: from now on the row survives a moved checkout
+        done["config_hash"] = key
+        evaluation.write_json(row_dir / "metrics.json", done)
+    return done
+
+
 def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     """Train (or resume) and evaluate one row; skip it when its metrics are already there."""
     from nrs_lite import train
@@ -230,17 +254,12 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     tag = row.get("tag", row["id"])  # "nrs_dummy", or "nrs_dummy seed 1" for a row's later seeds
     row_dir = run_dir.parent
     key = _hash_config(cfg)
-    same = {key, _hash_config(cfg, legacy=True)}  # rows finished before the hash named folders alone
-    done = _read_json(row_dir / "metrics.json")
-    if done is not None and isinstance(done.get("config"), dict) and _hash_config(done["config"]) == key:
-        same.add(done.get("config_hash"))  # the finished row's own config, hashed the current way, agrees
-    if done is not None and done.get("config_hash") in same:
-        if done["config_hash"] != key:  # migrate: from now on the row survives a moved checkout
-            done["config_hash"] = key
-            evaluation.write_json(row_dir / "metrics.json", done)
+    done = finished_run(cfg)
+    if done is not None:
         _log(f"[{table['name']}] {tag}: done before, skipped ({row_dir / 'metrics.json'})")
         done["skipped"] = True
         return done
+    same = _accepted_hashes(cfg, _read_json(row_dir / "metrics.json"))
     if (
         run_dir.exists()
         and (run_dir / "config_hash").is_file()
@@ -334,6 +353,7 @@ class Plan(NamedTuple):
     data: str
     results: Path
     seeds: int = 1
+    others: dict | None = None  # configs of the table's rows that --rows left out (shown when finished)
 
     def runs(self):
         """(row, config) of every training run: each row once per seed (see :func:`seed_configs`);
@@ -411,17 +431,34 @@ def plan_table(
         known = [r["id"] for r in table["rows"]]
         raise ReproduceError(f"--rows: expected ids among {known}, got {list(rows)}")
     configs = {r["id"]: row_config(table, r, fast, data, overrides or [], results, data_dir) for r in selected}
-    return Plan(table, selected, configs, fast, data, results, int(seeds))
+    # the other rows (of the same data): not trained, but written into the table when already finished
+    others = {r["id"]: row_config(table, r, fast, data, overrides or [], results, data_dir)
+              for r in table["rows"] if r["id"] not in configs and (data != "real" or r["id"] in (table.get("real") or {}))}
+    return Plan(table, selected, configs, fast, data, results, int(seeds), others)
 
 
 def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this_call: float | None = None) -> dict:
     """Write results/<table>.{json,md} (and the figures) from the finished rows' metrics
-    (``row_results``: row id -> the list of its seeds' metrics, in seed order)."""
-    table, selected, configs, fast, data, results = plan.table, plan.rows, plan.configs, plan.fast, plan.data, plan.results
+    (``row_results``: row id -> the list of its seeds' metrics, in seed order). Rows that ``--rows``
+    left out are written too, in table order, when every one of their seeds is finished with the
+    same config (a row given more seeds alone keeps the rest of its table)."""
+    table, fast, data, results = plan.table, plan.fast, plan.data, plan.results
     table_name = table["name"]
+    configs, selected, results_of = dict(plan.configs), [], dict(row_results)
+    for r in table["rows"]:
+        if r["id"] in plan.configs:
+            selected.append(r)
+        elif r["id"] in (plan.others or {}):
+            runs = [finished_run(c) for c in seed_configs(plan.others[r["id"]], plan.seeds)]
+            if any(x is None for x in runs):
+                _log(f"[{table_name}] {r['id']}: left out of the table (not finished for {plan.seeds} seed(s) "
+                     f"with this config; run it with --rows {r['id']})")
+                continue
+            selected.append(r)
+            configs[r["id"]], results_of[r["id"]] = plan.others[r["id"]], runs
     out_rows = []
     for r in selected:
-        runs = row_results[r["id"]]  # one metrics dict per seed, in seed order
+        runs = results_of[r["id"]]  # one metrics dict per seed, in seed order
         res = runs[0]
         entry = {"row": r["label"], "id": r["id"], "camera_mode": res["camera_mode"]}
         entry.update(aggregate(runs))

@@ -330,6 +330,33 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     assert "±" not in (results / "fisheye.md").read_text()
 
 
+def test_rows_left_out_by_rows_stay_in_the_table_when_finished(tmp_path, capsys, monkeypatch):
+    """--rows trains only the rows named, but the table it writes keeps the table's other rows that are
+    finished for the same seeds and config (in table order); a row not finished for them is left out,
+    with a line saying so."""
+    monkeypatch.delenv("NRS_FAST", raising=False)
+    results, data = tmp_path / "results", tmp_path / "data"
+    common = ["--table", "fisheye", "--results", str(results), "--data-dir", str(data), "--no-figures"] + TINY
+    assert reproduce.main(common + ["--rows", "nrs_dummy"]) == 0
+    assert reproduce.main(common + ["--rows", "pinhole_dummy"]) == 0
+    err = capsys.readouterr().err
+    assert "nrs_dummy: training" not in err.split("pinhole_dummy: training")[1]  # the second call trains one row
+    table = json.loads((results / "fisheye.json").read_text())
+    assert [r["id"] for r in table["rows"]] == ["pinhole_dummy", "nrs_dummy"]  # table order, both shown
+    first = json.loads((results / "fisheye" / "nrs_dummy" / "metrics.json").read_text())
+    assert table["rows"][1]["abs_rel"] == first["depth"]["abs_rel"]
+    assert "oracle: left out of the table (not finished for 1 seed(s) with this config; run it with --rows oracle)" in err
+    assert "NRS RS-L (dummy template + residual)" in (results / "fisheye.md").read_text()
+    # two seeds for pinhole_dummy alone: nrs_dummy has only its first seed, so it is left out now
+    assert reproduce.main(common + ["--rows", "pinhole_dummy", "--seeds", "2"]) == 0
+    assert "nrs_dummy: left out of the table (not finished for 2 seed(s)" in capsys.readouterr().err
+    assert [r["id"] for r in json.loads((results / "fisheye.json").read_text())["rows"]] == ["pinhole_dummy"]
+    # another config (an override applies to every row): the finished rows do not count for it
+    assert reproduce.main(common + ["--rows", "pinhole_dummy", "train.lr=0.0003"]) == 0
+    assert "nrs_dummy: left out of the table" in capsys.readouterr().err
+    assert [r["id"] for r in json.loads((results / "fisheye.json").read_text())["rows"]] == ["pinhole_dummy"]
+
+
 def _children(pid: int) -> list[int]:
     """Worker processes of ``pid`` (multiprocessing's spawned interpreters; Linux /proc)."""
     out = []
