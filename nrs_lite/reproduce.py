@@ -259,7 +259,7 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
         _log(f"[{table['name']}] {tag}: done before, skipped ({row_dir / 'metrics.json'})")
         done["skipped"] = True
         return done
-    same = _accepted_hashes(cfg, _read_json(row_dir / "metrics.json"))
+    same = _accepted_hashes(cfg, None)  # a metrics.json whose own config agrees was finished_run's
     if (
         run_dir.exists()
         and (run_dir / "config_hash").is_file()
