@@ -283,7 +283,10 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     t0 = time.perf_counter()
     trainer = train.Trainer(cfg, resume=resume)  # renders (or completes) synthetic data first
     t_data = time.perf_counter() - t0  # rendering the data the first time, model set-up
-    trainer.train()
+    try:
+        trainer.train()
+    except train.TrainingCollapsed as exc:
+        raise ReproduceError(f"[{table['name']}] {tag}: {exc}") from None
     train_wall = wall_before + time.perf_counter() - t0
     wall_file.write_text(f"{train_wall:.3f}\n")
     if trainer.step < int(cfg["train"]["steps"]):
@@ -476,6 +479,8 @@ def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this
 
     first = configs[selected[0]["id"]]
     meta = _data_meta(first)
+    stem = table_stem(table_name, data)
+    where = table_dir(results, stem, fast)  # results/, or results/fast/ beside a full table
     summary = {
         "table": table_name,
         "title": table.get("title"),
@@ -488,19 +493,36 @@ def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this
         "config": {"data": first["data"], "data_meta": meta, "rows": {k: v for k, v in configs.items()}},
         "wall_s": float(sum(r["wall_s"] for r in out_rows)),
         "wall_s_this_call": wall_s_this_call,
-        "results_dir": str(results),
+        "results_dir": str(where),  # where this json and its figures are
     }
-    results.mkdir(parents=True, exist_ok=True)
+    if where != results:
+        _log(f"[{table_name}] {results / (stem + '.json')} holds a full table: this fast one goes to {where}/")
+    where.mkdir(parents=True, exist_ok=True)
     if figures:
-        summary["figures"] = make_figures(table_name + ("_real" if data == "real" else ""), selected, configs, results)
-    stem = table_name + ("_real" if data == "real" else "")
-    evaluation.write_json(results / f"{stem}.json", summary)
+        summary["figures"] = make_figures(stem, selected, configs, where)
+    evaluation.write_json(where / f"{stem}.json", summary)
     md = render_markdown(summary)
-    tmp = results / f"{stem}.md.tmp"
+    tmp = where / f"{stem}.md.tmp"
     tmp.write_text(md)
-    os.replace(tmp, results / f"{stem}.md")
-    _log(f"[{table_name}] wrote {results / (stem + '.md')} and .json")
+    os.replace(tmp, where / f"{stem}.md")
+    _log(f"[{table_name}] wrote {where / (stem + '.md')} and .json")
     return summary
+
+
+def table_stem(table_name: str, data: str = "synthetic") -> str:
+    """The file name of a table without its suffix: ``fisheye``, or ``fisheye_real`` for --data real."""
+    return table_name + ("_real" if data == "real" else "")
+
+
+def table_dir(results: Path, stem: str, fast: bool) -> Path:
+    """Where a table's md/json/figures go: ``results/``, except that a fast table never replaces a
+    full one -- where ``results/<stem>.json`` holds a full-profile table, a fast one goes to
+    ``results/fast/`` (same names). Decided from what is on disk, so it names the file before and
+    after the table is written."""
+    results = Path(results)
+    if fast and (_read_json(results / f"{stem}.json") or {}).get("profile") == "full":
+        return results / "fast"
+    return results
 
 
 def run_table(table_name: str, figures: bool = True, progress: bool = True, **plan_args) -> dict:
@@ -916,7 +938,8 @@ def main(argv=None) -> int:
         restore()
     _log(f"reproduce: {', '.join(tables)} in {(time.perf_counter() - t0) / 60:.1f} min")
     for name in tables:
-        print(args.results / f"{name}.md")
+        stem = table_stem(name, args.data)
+        print(table_dir(args.results, stem, fast) / f"{stem}.md")
     return 0
 
 

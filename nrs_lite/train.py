@@ -37,13 +37,22 @@ import yaml
 from nrs_lite.model import CAMERA_MODES, RAY_MODES, ConfigError, NRSModel, flip_pose, flip_rays
 from nrs_lite.schedules import PITCH_OF, TrainingSchedules, ray_kernel_ramp
 
-__all__ = ["ConfigError", "load_config", "Trainer", "load_checkpoint", "flip_batch", "main", "DEFAULT_CONFIG"]
+__all__ = ["ConfigError", "TrainingCollapsed", "load_config", "Trainer", "load_checkpoint", "flip_batch", "main",
+           "DEFAULT_CONFIG"]
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
 CHECKPOINT = "checkpoint.pt"
 LOG_FIELDS = ("step", "epoch", "loss", "photometric", "smoothness", "lambda_r", "temperature", "window", "lr",
-              "rays_median_deg")  # the model's rays vs the data's true rays: on logged steps and with a
+              "rays_median_deg",  # the model's rays vs the data's true rays: on logged steps and with a
                                   # callback (~9 ms at 64x96, batch 4), else nan; nan without true rays
+              "used_pixels")      # pixels the photometric loss used at scale 0 (all ranks together)
+# A run whose photometric loss used no pixel for this many steps in a row has collapsed: its loss is 0,
+# nothing learns, and it never comes back (every synthesized pixel invalid or lost to the auto-mask).
+NO_PIXEL_STEPS = 50
+
+
+class TrainingCollapsed(RuntimeError):
+    """Training stopped: the photometric loss used no pixel for :data:`NO_PIXEL_STEPS` steps in a row."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -398,6 +407,7 @@ class Trainer:
         self.step, self.epoch, self.position = 0, 0, 0
         self.history: list[dict] = []
         self._saturation_warned = False  # see _warn_if_depth_saturated
+        self._no_pixel_steps = 0  # consecutive steps whose loss used no pixel (see NO_PIXEL_STEPS)
         self.jitter = self._jitter()
         if resume:
             self.load(self.out / CHECKPOINT)
@@ -529,15 +539,17 @@ class Trainer:
             group["lr"] = base * factor ** decays
         self.optimizer.step()
         loss = out["loss"].detach()
-        if self.distributed:  # log the mean over ranks
+        used = out["mask"].sum().detach().to(torch.float64)
+        if self.distributed:  # log the mean loss and the pixels of all ranks together
             torch.distributed.all_reduce(loss)
             loss = loss / self.world_size
+            torch.distributed.all_reduce(used)
         row = {"step": self.step + 1, "epoch": self.epoch, "loss": float(loss),
                "photometric": out["photometric"], "smoothness": out["smoothness"],
                "lambda_r": sched["lambda_r"],
                "temperature": sched["temperature"] if self._softmax else float("nan"),
                "window": sched["window"], "lr": self.optimizer.param_groups[0]["lr"],
-               "rays_median_deg": float("nan")}
+               "rays_median_deg": float("nan"), "used_pixels": int(used)}
         step = self.step + 1
         if self.callback is not None or step % int(tr["log_every"]) == 0 or step == int(tr["steps"]):
             row["rays_median_deg"] = self._ray_error(out["pred"]["rays"], batch["flipped"])
@@ -593,6 +605,7 @@ class Trainer:
                         self._warn_if_depth_saturated(out["pred"]["inv_depth"][0])
                 if self.callback is not None:
                     self.callback(self, row, out)
+                self._stop_if_collapsed(row)
                 stop = stop_after is not None and done_here >= int(stop_after)
                 if self.step % every == 0 or self.step == total or stop:
                     self.save()
@@ -616,6 +629,18 @@ class Trainer:
         if writer is not None:
             writer.close()
         return self.history
+
+    def _stop_if_collapsed(self, row: dict) -> None:
+        """Raise :class:`TrainingCollapsed` after :data:`NO_PIXEL_STEPS` steps in a row whose photometric
+        loss used no pixel (the count is over all ranks, so every rank stops at the same step). Such a
+        run trains on a loss of exactly 0 and never recovers: a 2000-step catadioptric run did so from
+        step ~760 on. The last checkpoint is kept; the log has ``used_pixels`` for every logged step."""
+        self._no_pixel_steps = self._no_pixel_steps + 1 if row["used_pixels"] == 0 else 0
+        if self._no_pixel_steps >= NO_PIXEL_STEPS:
+            raise TrainingCollapsed(
+                f"training collapsed at step {self.step}: the photometric loss used no pixel in the last "
+                f"{NO_PIXEL_STEPS} steps (every synthesized pixel invalid or lost to the auto-mask); "
+                f"stopped, see {self.out / 'losses.csv'}")
 
     def _warn_if_depth_saturated(self, inv_depth: torch.Tensor) -> None:
         """Say once (stderr) when the depth network predicts one depth bound at every pixel of the
@@ -771,7 +796,7 @@ def main(argv=None) -> int:
         cfg = load_config(args.config, args.overrides)
         trainer = Trainer(cfg, resume=args.resume)
         rows = trainer.train()
-    except ConfigError as exc:
+    except (ConfigError, TrainingCollapsed) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     finally:

@@ -164,3 +164,91 @@ def test_pose_race_probes_the_run_at_the_steps_asked_for(drive, tmp_path):
         assert 0 < r["depth"][0] <= r["depth"][1] <= r["depth"][2]
         assert set(r["offsets"]) == {-1, 1}
         assert all(-1 <= c <= 1 and 0 <= rev <= 1 for c, rev in r["offsets"].values())
+
+
+def _drive_steps(n, yaw_deg=3.0, lengths=1.0, turn_deg=0.0, extra_yaw_deg=0.0):
+    """Frame-to-frame steps (n,4,4) of a gentle curve: each step ``lengths`` m forward (repeated; +z, turned by
+    ``turn_deg`` about x, alternating sign) and a yaw about y of ``yaw_deg`` (+ ``extra_yaw_deg``)."""
+    import numpy as np
+
+    def rot(axis, deg):
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        R = np.eye(3)
+        R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+        return R
+
+    steps = np.tile(np.eye(4), (n, 1, 1))
+    for i, length in enumerate(np.resize(lengths, n)):
+        steps[i, :3, :3] = rot(1, yaw_deg + extra_yaw_deg)
+        steps[i, :3, 3] = rot(0, turn_deg * (-1) ** i) @ [0.0, 0.0, length]
+    return steps
+
+
+def _chain(steps, start=None):
+    import numpy as np
+
+    out = [np.eye(4) if start is None else start]
+    for s in steps:
+        out.append(out[-1] @ s)
+    return np.stack(out)
+
+
+def test_ate_parts_takes_each_part_from_the_truth():
+    import numpy as np
+
+    from nrs_lite.metrics import snippet_ate_stats
+
+    mod = _module("ate_parts")
+    n = 11
+    start = _chain(_drive_steps(1, yaw_deg=40.0, lengths=5.0))[-1]  # the truth starts off the origin
+    gt = _chain(_drive_steps(n), start)
+    wrong = {  # a prediction wrong in one part of every step; it starts at the identity
+        0: _chain(_drive_steps(n, extra_yaw_deg=2.0)),  # rotation
+        1: _chain(_drive_steps(n, turn_deg=10.0)),  # direction
+        2: _chain(_drive_steps(n, lengths=[1.0, 2.0])),  # length
+    }
+    for part, pred in wrong.items():
+        # everything from the truth: the true steps, chained from the predicted first pose
+        mixed = mod.mixed_trajectory(gt, pred, True, True, True)
+        assert np.abs(np.linalg.inv(mixed[0]) @ mixed - np.linalg.inv(gt[0]) @ gt).max() < 1e-9
+        np.testing.assert_allclose(mixed[0], pred[0])
+        table = mod.parts(gt, pred)
+        assert table["predicted"] == pytest.approx(snippet_ate_stats(gt, pred)["snippet_ate_mean"])
+        assert table["predicted"] > 1e-3, (part, table)
+        for name, flags in mod.MIXES.items():  # ~0 exactly when the mix takes the wrong part from the truth
+            assert (table[name] < 1e-9) == flags[part], (part, name, table)
+
+    # hand-made: the direction is 10 deg off in every step, nothing else
+    steps = mod.parts(gt, wrong[1], with_steps=True)
+    assert steps["predicted"][1:] == pytest.approx((10.0, 0.0), abs=1e-5)
+    assert steps["true direction"][1:] == pytest.approx((0.0, 0.0), abs=1e-5)  # acos near 1: ~1e-6 deg
+    # every step twice as long: the least-squares scale of each snippet absorbs it
+    doubled = _chain(_drive_steps(n, lengths=2.0))
+    assert snippet_ate_stats(gt, doubled)["snippet_ate_mean"] < 1e-12
+    assert mod.parts(gt, doubled)["predicted"] < 1e-12
+    # a straight drive with steps of 1, 2, 1, 2 m (true 1 m): 2 snippets, z = 0 1 3 4 6 and 0 2 3 5 6
+    line, alternating = _chain(_drive_steps(5, yaw_deg=0.0)), _chain(_drive_steps(5, yaw_deg=0.0, lengths=[1.0, 2.0]))
+    g = np.arange(5.0)
+    hand = [np.sqrt(((g - g @ p / (p @ p) * p) ** 2).sum()) / 5 for p in (np.array([0, 1, 3, 4, 6.0]), np.array([0, 2, 3, 5, 6.0]))]
+    assert mod.parts(line, alternating)["predicted"] == pytest.approx(np.mean(hand), rel=1e-9)
+    assert mod.parts(line, alternating)["true length"] < 1e-12
+
+
+def test_ate_parts_main_prints_the_six_mixes_and_a_missing_file_is_one_line(tmp_path, capsys):
+    import numpy as np
+
+    mod = _module("ate_parts")
+    gt, pred = _chain(_drive_steps(7)), _chain(_drive_steps(7, lengths=[1.0, 2.0]))
+    # two runs (a jump in index), as evaluation writes them: the step across the jump is not scored
+    index = np.concatenate([np.arange(8), 20 + np.arange(8)])
+    np.savez(tmp_path / "trajectory.npz", index=index, gt_cam_to_world=np.concatenate([gt, gt[::-1]]),
+             pred_cam_to_world=np.concatenate([pred, pred[::-1]]))
+    assert mod.main([str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 2 + 6 and [line.split("  ")[0].strip() for line in lines[2:]] == list(mod.MIXES)
+    assert mod.parts(np.concatenate([gt, gt[::-1]]), np.concatenate([pred, pred[::-1]]), index)["true length"] < 1e-9
+
+    assert mod.main([str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "expected a trajectory.npz" in err[0] and "missing" in err[0]

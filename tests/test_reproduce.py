@@ -107,6 +107,16 @@ def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monke
     assert "nrs_dummy: config changed" in capsys.readouterr().err
     assert json.loads((results / "fisheye.json").read_text())["rows"][0]["steps"] == 3
 
+    # a fast table never replaces the full one beside it: it goes to results/fast/, and says where
+    full_md = (results / "fisheye.md").read_text()
+    assert reproduce.main(common[:3] + ["pinhole_dummy"] + common[5:] + ["--fast"] + TINY) == 0
+    captured = capsys.readouterr()
+    assert "holds a full table" in captured.err and captured.out.split() == [str(results / "fast" / "fisheye.md")]
+    assert json.loads((results / "fast" / "fisheye.json").read_text())["profile"] == "fast"
+    assert (results / "fisheye.md").read_text() == full_md
+    assert json.loads((results / "fisheye.json").read_text())["profile"] == "full"
+    assert (results / "fisheye" / "pinhole_dummy-fast" / "metrics.json").is_file()
+
 
 def test_bad_table_and_real_data_errors(tmp_path, capsys):
     assert reproduce.main(["--table", "fisheye", "--rows", "nope", "--results", str(tmp_path)]) == 2

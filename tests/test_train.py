@@ -893,6 +893,40 @@ def test_normalized_depth_and_the_depth_level_anchor():
         NRSModel({**cfg, "normalized_depth": 0})
 
 
+def test_a_run_whose_loss_uses_no_pixel_is_stopped_in_one_line(data, tmp_path, monkeypatch, capsys):
+    # the frames' masks say no pixel sees the world: the photometric loss uses none and is exactly 0,
+    # the way a collapsed run trains (every synthesized pixel invalid or lost to the auto-mask)
+    from nrs_lite import train
+
+    make_datasets = train.make_datasets
+
+    def masked_out(cfg, root):
+        ds, meta, rays, valid = make_datasets(cfg, root)
+        for seq in ds.sequences.values():
+            seq.valid = torch.zeros_like(seq.valid)
+        return ds, meta, rays, valid
+
+    monkeypatch.setattr(train, "make_datasets", masked_out)
+    monkeypatch.setattr(train, "NO_PIXEL_STEPS", 3)
+    trainer = Trainer(tiny(data, tmp_path / "dead", **{"model.camera_mode": "pinhole_dummy", "train.steps": 6}))
+    with pytest.raises(train.TrainingCollapsed, match="training collapsed at step 3: the photometric loss used no "
+                                                      "pixel in the last 3 steps"):
+        trainer.train()
+    assert [r["used_pixels"] for r in trainer.history] == [0, 0, 0]
+    assert all(r["photometric"] == 0.0 for r in trainer.history)
+    # the command line says it in one line and exits 2
+    capsys.readouterr()
+    rc = train.main([f"data.root={data}", f"out={tmp_path / 'cli'}", "model.camera_mode=pinhole_dummy",
+                     "train.steps=6", "train.batch_size=2", "train.progress=false"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.count("\n") == 0 and err.startswith("error: training collapsed at step 3"), err
+    # a healthy run on the same frames with their masks is not stopped, and logs each step's pixels
+    monkeypatch.setattr(train, "make_datasets", make_datasets)
+    healthy = Trainer(tiny(data, tmp_path / "ok", **{"model.camera_mode": "pinhole_dummy", "train.steps": 6}))
+    healthy.train()
+    assert healthy.step == 6 and all(int(r["used_pixels"]) > 0 for r in read_log(tmp_path / "ok"))
+
+
 def test_automask_from_starts_auto_masking_at_its_step(data, tmp_path, monkeypatch):
     # train.automask_from 2: steps 1-2 with every pixel (as train.automask false), 3-5 auto-masked;
     # the first two steps' losses are those of a run without auto-masking

@@ -17,6 +17,9 @@ rows:                  # in table order; paper: the paper's numbers for that row
     label: "NRS, learned radial camera (experimental)"
     paper: {"snippet_ate_mean": 0.035}
     paper_row: "Sec. 4.3, NRS-ResNet on OmniCam (the paper's free ray surface; this row learns a radial one)"
+  - id: oracle
+    label: "Oracle (true catadioptric camera)"
+    paper: null        # not in the paper: the true camera with the same networks, data and steps
 fast:                  # dotted overrides of every row's config under --fast (and NRS_FAST=1)
   train.steps: 400
   train.checkpoint_every: 100
