@@ -22,7 +22,8 @@ $(STAMP):
 	@touch $@
 
 # The main job: the fast fisheye table end to end (synthetic data, training, evaluation, figures)
-# -> results/fisheye.{md,json} and figures. Resumable: finished rows are skipped on a rerun.
+# -> results/fisheye.{md,json} and figures (results/fast/ when results/fisheye.json is a full table).
+# Resumable: finished rows are skipped on a rerun.
 # Two rows at a time, one thread each (reproduce --jobs).
 demo: setup
 	$(BIN)/python -m nrs_lite reproduce --fast --table fisheye --jobs 2

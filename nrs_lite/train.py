@@ -378,7 +378,10 @@ class Trainer:
         if self.distributed:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
-        self.optimizer = torch.optim.Adam(self.param_groups(), lr=float(tr["lr"]), betas=tuple(tr["betas"]))
+        # fused: one pass over each parameter instead of ~10 foreach passes with temporaries (the
+        # optimiser step of the 14M-parameter model: ~5x faster on one CPU thread, bench/train_step.py)
+        self.optimizer = torch.optim.Adam(self.param_groups(), lr=float(tr["lr"]), betas=tuple(tr["betas"]),
+                                          fused=self.device.type in ("cpu", "cuda"))
         self._base_lrs = [g["lr"] for g in self.optimizer.param_groups]
         # train.lr_decay_at: every lr x lr_decay_factor from this step on (monodepth2's step schedule)
         # train.ray_lr_decay_at: the ray group's lr alone x lr_decay_factor from this step on
@@ -496,7 +499,10 @@ class Trainer:
             for i in range(B):
                 stack = torch.cat([batch["image"][i:i + 1], batch["context"][i]], 0)
                 if torch.rand(()) < p:
-                    stack = self.jitter(stack).clamp(0, 1)  # same jitter for target and contexts
+                    # same jitter for target and contexts; torchvision's hue step returns channels-last
+                    # strides, and channels-last inputs made every convolution of the networks copy its
+                    # weights to that layout, forward and backward (~25 % of a step on one thread)
+                    stack = self.jitter(stack).clamp(0, 1).contiguous()
                 ims.append(stack[:1])
                 ctxs.append(stack[1:])
             net_in, net_ctx = torch.cat(ims, 0), torch.stack(ctxs, 0)
