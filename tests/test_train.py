@@ -127,6 +127,16 @@ def test_flip_batch_flips_only_selected_items(data):
     assert torch.allclose(out["rays"][1, 0], -two["rays"][1, 0].flip(-1))
 
 
+def test_jittered_network_inputs_are_contiguous_nchw(data, tmp_path):
+    # torchvision's ColorJitter returns channels-last strides; fed to the networks as they are, every
+    # convolution copied its weights to that layout in the forward and the backward (bench/train_step.py)
+    trainer = Trainer(tiny(data, tmp_path, **{"augment.jitter_prob": 1.0}))
+    batch = next(iter(trainer._loader()))
+    out = trainer._augment(batch)
+    assert out["net_image"].is_contiguous() and out["net_context"].is_contiguous()
+    assert not torch.equal(out["net_image"], out["image"])  # the jitter was applied
+
+
 # ----------------------------------------------------------------------------------------------
 # exact resume, determinism, checkpoints
 # ----------------------------------------------------------------------------------------------
