@@ -264,7 +264,10 @@ plt.show()
 # The paper's most striking result: a pinhole model diverges on OmniCam's 360-degree mirror images
 # (ATE 0.408), NRS learns usable odometry (0.035). Our catadioptric table measures the same 5-frame
 # snippet ATE; the plot shows the held-out drive from above, each prediction chained from the
-# frame-to-frame poses and Sim(3)-aligned to the truth.
+# frame-to-frame poses and Sim(3)-aligned to the truth. The table's last row, not in the paper, is
+# the oracle: the true mirror camera with the same networks, data and steps. It is the floor a
+# learned camera can hope for at this scale; what is left between it and zero is the pose network
+# itself (`bench/diagnostics/ate_parts.py` splits a row's ATE into rotation, direction and length).
 
 # %%
 display(Markdown(reproduce.render_markdown(catadioptric, figures=False)))
