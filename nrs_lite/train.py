@@ -501,7 +501,7 @@ class Trainer:
                 if torch.rand(()) < p:
                     # same jitter for target and contexts; torchvision's hue step returns channels-last
                     # strides, and channels-last inputs made every convolution of the networks copy its
-                    # weights to that layout, forward and backward (~25 % of a step on one thread)
+                    # weights to that layout, forward and backward (~18 % of a pinhole step on one thread)
                     stack = self.jitter(stack).clamp(0, 1).contiguous()
                 ims.append(stack[:1])
                 ctxs.append(stack[1:])
