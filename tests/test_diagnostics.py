@@ -252,3 +252,30 @@ def test_ate_parts_main_prints_the_six_mixes_and_a_missing_file_is_one_line(tmp_
     assert mod.main([str(tmp_path / "missing")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "expected a trajectory.npz" in err[0] and "missing" in err[0]
+
+
+def test_window_coverage_finds_the_matches_the_template_flow_misses_on_the_catadioptric_ring(tmp_path, capsys):
+    # the true match (argmax over the true rays, true range and poses) against three window centres:
+    # on the mirror's inner edge (the near road, 50-60 deg from the downward axis) the pinhole template's
+    # flow overshoots the catadioptric camera's small image motion, the target pixel does not
+    mod = _module("window_coverage")
+    seq = tmp_path / "drive" / "train"
+    synth.write_sequence(seq, "catadioptric", frames=5, size=(64, 96), progress=False, pan_deg=8.0, nod_deg=3.0)
+    rows = mod.coverage(seq, window=11, every=1)
+    assert [r[0] for r in rows][:2] == [50, 60]  # the ring starts at 50 deg (zoo: rays 50-110 deg)
+    inner = rows[0][3]
+    assert inner["template"][0] > 20.0, rows
+    assert inner["pixel"][0] < 2.0 and inner["surface"][0] < 2.0, rows
+    assert all(r[3]["surface"][0] < 2.0 for r in rows), rows  # the true surface's centre holds its matches
+    # a window as wide as the image holds every match wherever it sits
+    wide = mod.coverage(seq, window=193, every=2)
+    assert all(res[0] == 0.0 for r in wide for res in r[3].values())
+
+    assert mod.main(["--data", str(seq), "--every", "2"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].split()[-3:] == list(mod.CENTERS) and len(out) == 2 + len(wide)
+    for argv, expected in ((["--data", str(seq), "--window", "10"], "odd window"),
+                           (["--data", str(tmp_path / "none")], "rays.npy")):
+        assert mod.main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expected in err[0], err
