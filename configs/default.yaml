@@ -77,6 +77,8 @@ model:
   mask_candidates: true  # ray surfaces: context pixels outside the data's valid.npy (a fisheye's image circle, a
                          # mirror mask) are no candidates of eq. 10 (before 2026-12-15 only the loss's target pixels were masked).
                          # Measured: fisheye unchanged; catadioptric depth 0.41 vs 0.44 but snippet ATE 0.09 vs 0.077 (README)
+                         # match = every pixel of the ray surface is a candidate (the mask does not cut eq. 10's kernel)
+                         # and a match whose bilinear footprint touches a masked pixel leaves the loss (NRSModel.project)
 
 train:
   steps: 2000            # optimisation steps (schedules are fractions of this)

@@ -161,7 +161,9 @@ class NRSModel(nn.Module):
     only, experimental: ``vertical`` ties each row's residual to its mirror row's, a camera symmetric
     about its horizontal centre line), ``mask_candidates`` (ray
     surfaces: the loss's ``target_mask`` also limits which context pixels eq. 10 may associate a
-    point with, default True), ``depth_normalization`` (null: the loss warps with the predicted depth, the
+    point with, default True; ``match``: every context pixel is a candidate, so the kernel is not cut
+    at the mask's edge, and a match whose bilinear footprint touches a masked pixel is dropped from
+    the loss, see :meth:`project`), ``depth_normalization`` (null: the loss warps with the predicted depth, the
     paper; ``mean_inverse``: with each image's depth scaled to a mean inverse depth of 1, Wang et al.
     2018, see :meth:`forward`; ``normalized_depth``: normalise to a mean inverse depth of 1/this instead),
     ``depth_level_weight`` (a weight on each image's squared log mean inverse depth off that of
@@ -213,8 +215,8 @@ class NRSModel(nn.Module):
         if pose_init not in (None, "zero"):
             raise ConfigError(f"model.pose_init: expected null or 'zero', got {pose_init!r}")
         self.mask_candidates = self.config.get("mask_candidates", True)
-        if not isinstance(self.mask_candidates, bool):
-            raise ConfigError(f"model.mask_candidates: expected true or false, got {self.mask_candidates!r}")
+        if not isinstance(self.mask_candidates, bool) and self.mask_candidates != "match":
+            raise ConfigError(f"model.mask_candidates: expected true, false or 'match', got {self.mask_candidates!r}")
         if self.center_mode not in ("template", "surface"):
             raise ConfigError(f"model.window_center: expected 'template', 'surface' or null, got {self.center_mode!r}")
         learned = mode in ("nrs_known", "nrs_dummy")
@@ -426,13 +428,29 @@ class NRSModel(nn.Module):
         Ray surfaces use the softmax projection (eq. 10); a windowed search is centred on
         ``center`` (B,H,W,2) (e.g. :meth:`window_center`), else on each target pixel. Candidate
         rays are the camera's valid ones, and of those only where ``ray_mask`` (B,1,H,W) is True.
+
+        With ``mask_candidates: match`` ``ray_mask`` limits the matches instead of the candidates:
+        eq. 10's expectation runs over all of the camera's valid rays, and a match is valid only where
+        the bilinear footprint of ``uv`` lies on ``ray_mask`` pixels. A mask that cuts the kernel
+        (a mirror's inner and outer edge, a fisheye's image circle) pulls the soft match away from the
+        cut; the rays learned through it then spread out at the edges to compensate
+        (docs/learning_the_ray_surface.md, session 21).
         """
         if not isinstance(cam, cameras.RaySurface):
             return cam.project(points)
-        return projection.softmax_project(points, cam.rays(), sched["temperature"], window=sched["window"],
-                                          center=center if sched["window"] is not None else None,
-                                          ray_mask=_candidates(cam, ray_mask), return_valid=True,
-                                          coarse=bool(sched.get("coarse", False)))
+        after = self.mask_candidates == "match" and ray_mask is not None
+        uv, valid = projection.softmax_project(points, cam.rays(), sched["temperature"], window=sched["window"],
+                                               center=center if sched["window"] is not None else None,
+                                               ray_mask=_candidates(cam, None if after else ray_mask), return_valid=True,
+                                               coarse=bool(sched.get("coarse", False)))
+        if after:
+            from nrs_lite import warp
+
+            m = ray_mask.to(uv.dtype).expand(uv.shape[0], 1, *ray_mask.shape[-2:])
+            footprint = F.grid_sample(m, warp.normalize_uv(uv.detach(), *m.shape[-2:]), mode="bilinear",
+                                      padding_mode="zeros", align_corners=True)[:, 0]
+            valid = valid & (footprint > 1 - 1e-6)
+        return uv, valid
 
     def forward(self, target: torch.Tensor, contexts: torch.Tensor, sched: dict,
                 net_input: torch.Tensor | None = None, net_contexts: torch.Tensor | None = None,

@@ -729,7 +729,45 @@ def test_context_pixels_outside_the_data_mask_are_no_candidates(data, tmp_path, 
             assert max(outside) < 0.01, outside
     with pytest.raises(ConfigError) as info:
         Trainer(tiny(data, tmp_path / "bad", **{"model.mask_candidates": "yes"}))
-    assert "mask_candidates" in _one_line(info.value)
+    assert "mask_candidates" in _one_line(info.value) and "'match'" in _one_line(info.value)
+
+
+def test_match_mode_masks_the_matches_not_the_candidates():
+    """model.mask_candidates: match. Against the catadioptric camera's own analytic projection (zoo,
+    unified model): with the mirror mask cutting eq. 10's kernel the soft match of a point next to
+    the ring's edges is pulled off the exact one, and points whose exact match lies on a masked pixel
+    still get a 'valid' match at the edge; with the matches masked instead, the edge error shrinks
+    and no such point is kept."""
+    import torch.nn.functional as F
+
+    from nrs_lite import cameras, zoo
+
+    H, W = 64, 96
+    cam = zoo.make_camera("catadioptric", H, W)
+    q, valid = cam.rays().float(), cam.valid_mask()
+    T = poses.pose_vec_to_mat(torch.tensor([[0.0, -0.3, 0.0, 0.0, 0.02, 0.0]]), rotation="euler")
+    P = poses.transform_points(T, 4.0 * q)
+    exact, seen = cam.project(P.double())
+    exact = exact.float()[0]
+    u, v = exact[..., 0].round().long().clamp(0, W - 1), exact[..., 1].round().long().clamp(0, H - 1)
+    on_ring = valid[0, 0][v, u] & seen[0] & valid[0, 0]
+    near_edge = (F.max_pool2d((~valid).float(), 5, 1, 2)[0, 0] > 0)[v, u]  # a masked pixel within 2 px
+    sched = {"temperature": projection.temperature_for_width(float(projection.angular_pitch(q, valid))), "window": 11}
+    surface = cameras.RaySurface(q, torch.ones_like(valid))
+    out = {}
+    for mode in (True, "match"):
+        model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "mask_candidates": mode,
+                          "ray_residual": "radial"})
+        uv, ok = model.project(surface, P, sched, center=exact[None], ray_mask=valid)
+        err = (uv[0] - exact).norm(dim=-1)
+        edge = ok[0] & on_ring & near_edge
+        out[mode] = (float(err[edge].mean()), float(err[ok[0] & on_ring & ~near_edge].mean()),
+                     int((ok[0] & valid[0, 0] & ~valid[0, 0][v, u]).sum()), int(edge.sum()))
+    (edge_cut, inside_cut, off_cut, n_cut), (edge_match, inside_match, off_match, n_match) = out[True], out["match"]
+    assert n_cut > 100 and n_match > 100, out
+    assert edge_match < 0.7 * edge_cut, out  # measured 0.17 vs 0.32 px
+    assert inside_match < 0.2 and inside_cut < 0.2, out  # the interior is the same either way
+    assert off_cut >= 50 and off_match == 0, out  # points off the ring: matched at its edge (100) vs dropped
 
 
 def test_surface_centers_from_switches_the_window_centres(monkeypatch):
