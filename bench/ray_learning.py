@@ -1,7 +1,8 @@
 """Can the ray surface be learned when depth and pose are TRUE? Angular error vs step per kernel width.
 
-Only a residual grid on the dummy pinhole template is optimised (Adam); depth, poses and images
-are the synthetic fisheye drive's ground truth, and the loss is the model's own path (window
+Only the ray surface is optimised (Adam): a residual grid on the dummy pinhole template or, with
+``--residual radial``, the learned radial camera (``model.RadialRays``); depth, poses and images
+are the synthetic drive's ground truth (fisheye, or ``--camera catadioptric``), and the loss is the model's own path (window
 centred on the template's flow or, with ``--center surface``, where the learned surface sees the
 point; softmax projection eq. 10, warp, photometric loss with auto-mask).
 This isolates the ray-surface part of NRS from depth and pose learning: it shows how fast the
@@ -11,10 +12,19 @@ rays can converge at all, and how the width of the softmax kernel changes that.
                                  [--center template|surface] [--init template|true]
                                  [--decay none|cosine] [--cell 8] [--levels 1]
                                  [--pitch-of template|surface] [--threads 1]
+                                 [--camera fisheye|catadioptric] [--residual grid|radial]
+                                 [--mask cut|none|match]
 
 ``--init true`` starts from the grid closest to the true rays (least squares) instead of the
 template: if the error then grows, the loss's minimum is not at the true camera (or the step size
 keeps the rays from settling there); ``--decay cosine`` anneals the learning rate to 0.
+``--mask`` is ``model.mask_candidates``: ``none`` (the default, how the fisheye numbers were measured)
+lets every pixel be a candidate of eq. 10, ``cut`` only the drive's valid pixels (training's default),
+``match`` every pixel with the matches masked.
+
+Measured on the catadioptric drive (session 21, docs/learning_the_ray_surface.md): the radial camera
+at lr 0.02 with a 1-pitch kernel reaches a median error of 5.7 degrees in 600 steps with ``cut``,
+3.0-3.1 with ``none`` / ``match``: the cut kernel spreads the learned camera out at the mirror's edges.
 
 Prints, per width (in ray pitches), the mean / median angular error to the true rays every 50
 steps, over the pixels that see a surface in some frame (sky pixels get no gradient here: their
@@ -38,6 +48,7 @@ from nrs_lite.train import generate_synthetic
 
 SPEC = {"camera": "fisheye", "size": [64, 96], "train_frames": 60, "val_frames": 0, "seed": 0,
         "pan_deg": 8.0, "nod_deg": 3.0}
+CAMERAS = ("fisheye", "catadioptric")
 
 
 def load(root: Path):
@@ -51,17 +62,19 @@ def load(root: Path):
 
 
 def drive_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The ``--threads`` and ``--data`` options of the benches on this drive."""
+    """The ``--threads``, ``--camera`` and ``--data`` options of the benches on this drive."""
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--data", default="data/synthetic/bench_fisheye_64x96_t60_pan8_nod3")
+    ap.add_argument("--camera", default="fisheye", choices=CAMERAS, help="the drive's camera")
+    ap.add_argument("--data", default=None, help="where the drive is rendered (default data/synthetic/bench_<camera>_64x96_t60_pan8_nod3)")
     return ap
 
 
 def open_drive(args):
     """Set the thread count, render the drive where it is missing (resumable) and :func:`load` it."""
     torch.set_num_threads(args.threads)
-    root = Path(args.data)
-    generate_synthetic(root, SPEC)
+    camera = getattr(args, "camera", "fisheye")
+    root = Path(args.data or f"data/synthetic/bench_{camera}_64x96_t60_pan8_nod3")
+    generate_synthetic(root, dict(SPEC, camera=camera))
     return load(root / "train")
 
 
@@ -86,28 +99,38 @@ def fit_grid(q0: torch.Tensor, grids, true: torch.Tensor, mask: torch.Tensor, it
             g.copy_(fitted)
 
 
+MASKS = {"cut": True, "none": False, "match": "match"}  # --mask: model.mask_candidates
+
+
 def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4, seed: int = 0,
         window: int = 11, center: str = "template", init: str = "template", decay: str = "none",
-        levels: int = 1, pitch_of: str = "template") -> list:
+        levels: int = 1, pitch_of: str = "template", residual: str = "grid", mask: str = "none") -> list:
     meta, images, contexts, depth, T_all, true, valid = data
     H, W = images.shape[-2:]
     torch.manual_seed(seed)
     model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "camera": meta["camera"],
-                      "ray_residual": "grid", "ray_grid_cell": cell})
+                      "ray_residual": residual, "ray_grid_cell": cell, "mask_candidates": MASKS[mask]})
     q0 = model.template.reshape(1, 3, H, W)
-    grids = [model.ray_grid] + [torch.zeros(1, 3, H // (cell << k), W // (cell << k), requires_grad=True)
-                                for k in range(1, levels)]
+    if residual == "radial":
+        if init == "true" or levels != 1:
+            raise ValueError("--residual radial: expected --init template and --levels 1")
+        params, grids = list(model.ray_radial.parameters()), None
+    else:
+        grids = [model.ray_grid] + [torch.zeros(1, 3, H // (cell << k), W // (cell << k), requires_grad=True)
+                                    for k in range(1, levels)]
+        params = grids
     if init == "true":
         fit_grid(q0, grids, true, valid)
-    opt = torch.optim.Adam(grids, lr=lr)
+    opt = torch.optim.Adam(params, lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps) if decay == "cosine" else None
     pitch = float(projection.angular_pitch(model.template).nanmedian())
     temperature = projection.temperature_for_width(width * pitch)
     seen = (depth > 0).any(0, keepdim=True) & valid
     template = model._template_pinhole(torch.zeros(batch, dtype=torch.bool), batch, "cpu", torch.float32)
+    candidates = valid.expand(batch, 1, H, W)
     rows = []
     for step in range(steps + 1):
-        q = surface(q0, grids)
+        q = model.ray_radial() if grids is None else surface(q0, grids)
         if step % 50 == 0:
             e = metrics.ray_angular_error(q.detach(), true, mask=seen)
             rows.append((step, e["mean_deg"], e["median_deg"]))
@@ -124,10 +147,12 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
             T = T_all[t, c]
             P = poses.transform_points(T, d * qb)
             if center == "surface":
-                c0 = projection.surface_center(P, qb.detach())
+                c0 = projection.surface_center(P, qb.detach(), ray_mask=candidates)
             else:
                 c0 = model.window_center(template, d, T)
-            uv, ok = projection.softmax_project(P, qb, tau, window=window, center=c0, return_valid=True)
+            uv, ok = model.project(cameras.RaySurface(qb, torch.ones_like(candidates)), P,
+                                   {"temperature": tau, "window": window}, center=c0,
+                                   ray_mask=None if mask == "none" else candidates)
             s, m = warp.warp(contexts[t, c], uv, ok)
             synths.append(s)
             masks.append(m)
@@ -156,14 +181,19 @@ def main() -> None:
                     help="residual = sum of this many grids, cells cell * 2^k (a pyramid; 1 = one grid)")
     ap.add_argument("--pitch-of", default="template", choices=["template", "surface"],
                     help="kernel widths in pitches of the template (fixed) or of the surface at each step")
+    ap.add_argument("--residual", default="grid", choices=["grid", "radial"],
+                    help="what is learned: a residual grid on the template or the radial camera (model.RadialRays)")
+    ap.add_argument("--mask", default="none", choices=list(MASKS),
+                    help="model.mask_candidates: cut = valid pixels only are candidates, none = all, match = all, matches masked")
     args = drive_arguments(ap).parse_args()
     data = open_drive(args)
     for width in args.widths:
         t0 = time.perf_counter()
         rows = run(width, args.steps, args.lr, data, cell=args.cell, window=args.window, center=args.center,
-                   init=args.init, decay=args.decay, levels=args.levels, pitch_of=args.pitch_of)
+                   init=args.init, decay=args.decay, levels=args.levels, pitch_of=args.pitch_of,
+                   residual=args.residual, mask=args.mask)
         trace = " ".join(f"{s}:{m:.1f}/{md:.1f}" for s, m, md in rows)
-        print(f"width {width:g} pitches of the {args.pitch_of}, window {args.window} on the {args.center}, from the {args.init}, lr {args.lr:g}"
+        print(f"{args.camera}, {args.residual} rays, mask {args.mask}: width {width:g} pitches of the {args.pitch_of}, window {args.window} on the {args.center}, from the {args.init}, lr {args.lr:g}"
               f" ({args.decay} decay), cell {args.cell} x {args.levels} levels: step:mean/median deg {trace}  ({time.perf_counter() - t0:.0f} s)",
               flush=True)
 

@@ -279,3 +279,20 @@ def test_window_coverage_finds_the_matches_the_template_flow_misses_on_the_catad
         assert mod.main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0], err
+
+
+def test_ray_learning_moves_the_radial_camera_towards_the_mirror_with_true_depth_and_pose(tmp_path):
+    # bench/ray_learning.py --camera catadioptric --residual radial: only the radial camera is learned,
+    # depth and poses are the drive's truth; 50 steps take it from the template (64 deg median) towards
+    # the mirror camera (the bench's 60-frame drive: 39 deg at step 50, 0.4-1.1 from step 350)
+    spec = importlib.util.spec_from_file_location("ray_learning", ROOT / "bench" / "ray_learning.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    seq = tmp_path / "drive" / "train"
+    synth.write_sequence(seq, "catadioptric", frames=6, size=(64, 96), progress=False, pan_deg=8.0, nod_deg=3.0)
+    data = bench.load(seq)
+    rows = bench.run(1.0, 50, 0.02, data, residual="radial", mask="cut")
+    assert [r[0] for r in rows] == [0, 50]
+    assert rows[0][2] > 55.0 and rows[-1][2] < rows[0][2] - 10.0, rows
+    with pytest.raises(ValueError, match="radial"):
+        bench.run(1.0, 1, 0.02, data, residual="radial", init="true")
