@@ -22,8 +22,10 @@ keeps the rays from settling there); ``--decay cosine`` anneals the learning rat
 lets every pixel be a candidate of eq. 10, ``cut`` only the drive's valid pixels (training's default),
 ``match`` every pixel with the matches masked.
 
-Measured on the catadioptric drive (session 21, docs/learning_the_ray_surface.md): the radial camera
-at lr 0.02 with a 1-pitch kernel reaches a median error of 5.7 degrees in 600 steps with ``cut``,
+Measured on the catadioptric drives (session 21, docs/learning_the_ray_surface.md), radial camera,
+lr 0.02, 600 steps: with ``--mask cut`` and the default widths in template pitches (~0.44 of the
+mirror's own pitch) 0.4-1.1 degrees median from step 350; with a kernel of 1 pitch of the surface
+itself (as ``--pitch-of surface``, a loop on the table's 160-frame drive) 5.7 degrees with the cut mask,
 3.0-3.1 with ``none`` / ``match``: the cut kernel spreads the learned camera out at the mirror's edges.
 
 Prints, per width (in ray pitches), the mean / median angular error to the true rays every 50
@@ -127,7 +129,7 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
     temperature = projection.temperature_for_width(width * pitch)
     seen = (depth > 0).any(0, keepdim=True) & valid
     template = model._template_pinhole(torch.zeros(batch, dtype=torch.bool), batch, "cpu", torch.float32)
-    candidates = valid.expand(batch, 1, H, W)
+    candidates = None if mask == "none" else valid.expand(batch, 1, H, W)
     rows = []
     for step in range(steps + 1):
         q = model.ray_radial() if grids is None else surface(q0, grids)
@@ -150,9 +152,8 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
                 c0 = projection.surface_center(P, qb.detach(), ray_mask=candidates)
             else:
                 c0 = model.window_center(template, d, T)
-            uv, ok = model.project(cameras.RaySurface(qb, torch.ones_like(candidates)), P,
-                                   {"temperature": tau, "window": window}, center=c0,
-                                   ray_mask=None if mask == "none" else candidates)
+            uv, ok = model.project(cameras.RaySurface(qb, torch.ones_like(valid.expand(batch, 1, H, W))), P,
+                                   {"temperature": tau, "window": window}, center=c0, ray_mask=candidates)
             s, m = warp.warp(contexts[t, c], uv, ok)
             synths.append(s)
             masks.append(m)

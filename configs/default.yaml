@@ -79,6 +79,7 @@ model:
                          # Measured: fisheye unchanged; catadioptric depth 0.41 vs 0.44 but snippet ATE 0.09 vs 0.077 (README)
                          # match = every pixel of the ray surface is a candidate (the mask does not cut eq. 10's kernel)
                          # and a match whose bilinear footprint touches a masked pixel leaves the loss (NRSModel.project)
+                         # (experimental: in joint training the catadioptric camera then shrank towards its axis)
 
 train:
   steps: 2000            # optimisation steps (schedules are fractions of this)

@@ -434,7 +434,9 @@ class NRSModel(nn.Module):
         the bilinear footprint of ``uv`` lies on ``ray_mask`` pixels. A mask that cuts the kernel
         (a mirror's inner and outer edge, a fisheye's image circle) pulls the soft match away from the
         cut; the rays learned through it then spread out at the edges to compensate
-        (docs/learning_the_ray_surface.md, session 21).
+        (docs/learning_the_ray_surface.md, session 21). Experimental: with true depth and poses the
+        radial camera learns the mirror better this way (3.1 against 5.7 degrees), but in joint training
+        a dropped match costs nothing and the camera shrank towards its axis (47-49 degrees off at step 450).
         """
         if not isinstance(cam, cameras.RaySurface):
             return cam.project(points)

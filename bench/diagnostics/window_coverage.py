@@ -19,9 +19,10 @@ misses (%) and the median distance (px) of each centre.
     python bench/diagnostics/window_coverage.py \
         --data data/synthetic/tables/catadioptric_64x96_t160_v24_s0_pan8_nod3/train [--every 4] [--window 11]
 
-Measured (docs/learning_the_ray_surface.md, session 21): on the catadioptric table's drive the template's
-flow misses 48 % of the true matches at 50-60 degrees (the near road at the mirror's inner edge), 17 % at
-60-70, 0-1 % beyond 80; the target pixel misses 0-0.4 % everywhere, the true surface's centre 0-0.1 %.
+Measured (docs/learning_the_ray_surface.md, session 21): on the catadioptric table's drive (default
+``--every 4``) the template's flow misses 48.5 % of the true matches at 50-60 degrees (the near road at
+the mirror's inner edge), 16.7 % at 60-70, 0-1 % beyond 80; the target pixel misses 0-0.4 % everywhere,
+the true surface's centre 0-0.1 %.
 """
 
 from __future__ import annotations
