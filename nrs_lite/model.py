@@ -449,9 +449,8 @@ class NRSModel(nn.Module):
             from nrs_lite import warp
 
             m = ray_mask.to(uv.dtype).expand(uv.shape[0], 1, *ray_mask.shape[-2:])
-            footprint = F.grid_sample(m, warp.normalize_uv(uv.detach(), *m.shape[-2:]), mode="bilinear",
-                                      padding_mode="zeros", align_corners=True)[:, 0]
-            valid = valid & (footprint > 1 - 1e-6)
+            footprint, inside = warp.warp(m, uv.detach())  # the mask sampled as the loss samples the context
+            valid = valid & inside[:, 0] & (footprint[:, 0] > 1 - 1e-6)
         return uv, valid
 
     def forward(self, target: torch.Tensor, contexts: torch.Tensor, sched: dict,

@@ -70,8 +70,9 @@ def coverage(sequence, window: int = 11, every: int = 4, bands=(0, 30, 50, 60, 7
                    "surface": projection.surface_center(P, rays, ray_mask=valid)}
         for name, centre in centres.items():
             dist[name].append((match - centre).abs().amax(-1))
-    dist = {k: torch.cat(v) for k, v in dist.items()}
-    used, polar = used.repeat(len(dist["pixel"]) // N, 1, 1), polar.expand(len(dist["pixel"]), H, W)
+    dist = {k: torch.cat(v) for k, v in dist.items()}  # (C*N,H,W): the contexts one after the other
+    C = items[0]["context"].shape[0]
+    used, polar = used.repeat(C, 1, 1), polar.expand(C * N, H, W)
     rows = []
     for lo, hi in zip(bands[:-1], bands[1:]):
         m = used & (polar >= lo) & (polar < hi)
