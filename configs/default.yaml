@@ -142,6 +142,9 @@ schedules:
                          # 1000 steps (seed 0), 5.8 (seed 1); seed 2's depth is constant before the rays move (README)
   surface_centers_from: null  # experimental: from this fraction of training on the windows sit where the learned
                          # surface sees each point (as model.window_center: surface), before it the template's flow
+  mask_match_from: null  # experimental: from this fraction of training on, model.mask_candidates: true acts as
+                         # 'match' (every pixel a candidate, matches off the mask dropped): the cut mask's edge bias
+                         # without its early pull, once the camera has moved out to the mask's edge
   coarse_until: 0.0      # fraction of training that associates on the half-resolution ray surface (paper: all;
                          # at 64x96 the half-resolution search drops ~25% of the pixels and is ~0.5 px off)
 

@@ -437,10 +437,14 @@ class NRSModel(nn.Module):
         (docs/learning_the_ray_surface.md, session 21). Experimental: with true depth and poses the
         radial camera learns the mirror better this way (3.1 against 5.7 degrees), but in joint training
         a dropped match costs nothing and the camera shrank towards its axis (47-49 degrees off at step 450).
+        ``sched["mask_match"]`` (``schedules.mask_match_from``) switches a candidate mask to this mode
+        part-way through training.
         """
         if not isinstance(cam, cameras.RaySurface):
             return cam.project(points)
-        after = self.mask_candidates == "match" and ray_mask is not None
+        # schedules.mask_match_from: a candidate mask becomes a match mask from that fraction of training on
+        match = self.mask_candidates == "match" or (self.mask_candidates and bool(sched.get("mask_match")))
+        after = match and ray_mask is not None
         uv, valid = projection.softmax_project(points, cam.rays(), sched["temperature"], window=sched["window"],
                                                center=center if sched["window"] is not None else None,
                                                ray_mask=_candidates(cam, None if after else ray_mask), return_valid=True,

@@ -122,6 +122,10 @@ class TrainingSchedules:
             (pitch of the surface it searches / ``pitch_unit``)^2 at every step).
         window: dict(start, end, begin_fraction, end_fraction) for :class:`WindowSchedule`.
         coarse_until: fraction of training with coarse (half-resolution) association.
+        surface_centers_from: fraction of training from which the windows are centred on the learned
+            surface (``at()``: ``surface_centers``), see ``model.window_center``.
+        mask_match_from: fraction of training from which a candidate mask limits the matches instead
+            of the candidates (``at()``: ``mask_match``; ``model.mask_candidates: match`` from then on).
         pitch: angular pitch in radians of the template ray field (see ``projection.angular_pitch``).
         ray_temperature_pitches: kernel width (full-resolution pitches) of the ray surface's own
             projection (decoupled ray gradient, :meth:`nrs_lite.model.NRSModel.forward`); ``at()``
@@ -139,7 +143,8 @@ class TrainingSchedules:
 
     def __init__(self, total_steps: int, lambda_r: dict | None = None, temperature: dict | None = None,
                  window: dict | None = None, coarse_until: float = 0.0, pitch: float | None = None,
-                 ray_temperature_pitches: float | dict | None = None, surface_centers_from: float | None = None):
+                 ray_temperature_pitches: float | dict | None = None, surface_centers_from: float | None = None,
+                 mask_match_from: float | None = None):
         self.total_steps = int(total_steps)
         self.config = {"lambda_r": dict(lambda_r or {}), "temperature": dict(temperature or {}),
                        "window": dict(window or {}), "coarse_until": float(coarse_until),
@@ -148,6 +153,10 @@ class TrainingSchedules:
         if surface_centers_from is not None:
             self.config["surface_centers_from"] = _check_fraction("surface_centers_from", surface_centers_from)
             self._surface_from = self.config["surface_centers_from"] * self.total_steps
+        self._match_from = None
+        if mask_match_from is not None:
+            self.config["mask_match_from"] = _check_fraction("mask_match_from", mask_match_from)
+            self._match_from = self.config["mask_match_from"] * self.total_steps
         self._ray_width = None  # step -> ray kernel width in pitches
         if ray_temperature_pitches is not None:
             rt = ray_temperature_pitches
@@ -173,7 +182,7 @@ class TrainingSchedules:
 
     def at(self, step: int | None = None) -> dict:
         """Values at ``step`` (default: the current step): lambda_r, temperature, window, coarse,
-        ray_temperature, pitch_unit, surface_centers."""
+        ray_temperature, pitch_unit, surface_centers, mask_match."""
         s = self.step if step is None else int(step)
         coarse = self.coarse(s)
         temperature = float(self.temperature(s))
@@ -187,7 +196,8 @@ class TrainingSchedules:
         return {"lambda_r": self.lambda_r(s), "temperature": temperature,
                 "window": self.window(s), "coarse": coarse, "ray_temperature": ray_temperature,
                 "pitch_unit": self._pitch_unit,
-                "surface_centers": self._surface_from is not None and s >= self._surface_from}
+                "surface_centers": self._surface_from is not None and s >= self._surface_from,
+                "mask_match": self._match_from is not None and s >= self._match_from}
 
     def advance(self) -> None:
         """Move to the next optimisation step."""

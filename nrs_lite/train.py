@@ -153,7 +153,8 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     factor = tr.get("lr_decay_factor")
     factor = 0.1 if factor is None else factor
     for where, value in (("train.lr_decay_at", tr.get("lr_decay_at")), ("train.ray_lr_decay_at", tr.get("ray_lr_decay_at")),
-                         ("schedules.surface_centers_from", cfg["schedules"].get("surface_centers_from"))):
+                         ("schedules.surface_centers_from", cfg["schedules"].get("surface_centers_from")),
+                         ("schedules.mask_match_from", cfg["schedules"].get("mask_match_from"))):
         if value is not None and (isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value <= 1)):
             raise ConfigError(f"{where}: expected null or a fraction of training in [0, 1], got {value!r}")
     start = tr.get("automask_from")
@@ -399,7 +400,8 @@ class Trainer:
         self.schedules = TrainingSchedules(int(tr["steps"]), s["lambda_r"], s["temperature"], s["window"],
                                            s["coarse_until"], pitch=pitch if pitch else 1e-2,
                                            ray_temperature_pitches=s.get("ray_temperature_pitches"),
-                                           surface_centers_from=s.get("surface_centers_from"))
+                                           surface_centers_from=s.get("surface_centers_from"),
+                                           mask_match_from=s.get("mask_match_from"))
         self._softmax = pitch is not None  # the softmax projection (and its temperature) is used
         self.sampler = torch.utils.data.DistributedSampler(
             self.dataset, num_replicas=self.world_size, rank=self.rank, shuffle=True, seed=int(self.cfg["seed"]))

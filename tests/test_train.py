@@ -769,6 +769,28 @@ def test_match_mode_masks_the_matches_not_the_candidates():
     assert inside_match < 0.2 and inside_cut < 0.2, out  # the interior is the same either way
     assert off_cut >= 50 and off_match == 0, out  # points off the ring: matched at its edge (100) vs dropped
 
+    # schedules.mask_match_from: the candidate mask acts as 'match' once sched["mask_match"] is on
+    model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "mask_candidates": True, "ray_residual": "radial"})
+    reference = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "mask_candidates": "match",
+                          "ray_residual": "radial"})
+    for switched, same_as in ((False, None), (True, reference)):
+        uv, ok = model.project(surface, P, dict(sched, mask_match=switched), center=exact[None], ray_mask=valid)
+        uv_ref, ok_ref = (same_as or model).project(surface, P, sched, center=exact[None], ray_mask=valid)
+        assert torch.equal(ok, ok_ref) and torch.allclose(uv[ok], uv_ref[ok]), switched
+
+
+def test_mask_match_from_switches_at_its_fraction():
+    from nrs_lite.schedules import TrainingSchedules
+
+    s = TrainingSchedules(10, pitch=0.02, mask_match_from=0.3)
+    assert [s.at(k)["mask_match"] for k in (0, 2, 3, 9)] == [False, False, True, True]
+    assert TrainingSchedules(10, pitch=0.02).at(9)["mask_match"] is False
+    with pytest.raises(ValueError, match="mask_match_from"):
+        TrainingSchedules(10, pitch=0.02, mask_match_from=-0.1)
+    with pytest.raises(ConfigError) as info:
+        load_config(None, {"schedules.mask_match_from": True}, fast=False)
+    assert "schedules.mask_match_from" in _one_line(info.value) and "True" in str(info.value)
+
 
 def test_surface_centers_from_switches_the_window_centres(monkeypatch):
     # schedules.surface_centers_from: template-flow windows before that fraction, the learned
