@@ -596,36 +596,37 @@ class Trainer:
                    disable=not (self.is_main and tr.get("progress", True)), dynamic_ncols=True)
         done_here = 0
         t0 = time.perf_counter()
-        while self.step < total:
-            for batch in self._loader():
-                row, out = self.train_step(batch)
-                self.step += 1
-                self.position += 1
-                self.schedules.advance()
-                row["time_s"] = time.perf_counter() - t0
-                self.history.append(row)
-                done_here += 1
-                if self.is_main:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{row['loss']:.4f}", lam=f"{row['lambda_r']:.2f}")
-                    if self.step % int(tr["log_every"]) == 0 or self.step == total:
-                        self._log(row, writer)
-                        self._warn_if_depth_saturated(out["pred"]["inv_depth"][0])
-                if self.callback is not None:
-                    self.callback(self, row, out)
-                self._stop_if_collapsed(row)
-                stop = stop_after is not None and done_here >= int(stop_after)
-                if self.step % every == 0 or self.step == total or stop:
-                    self.save()
-                if stop:
-                    bar.close()
-                    return self.history
-                if self.step >= total:
-                    break
-            else:
-                self.epoch += 1
-                self.position = 0
-        bar.close()
+        try:  # the bar closes before a TrainingCollapsed or Ctrl-C line, not after it
+            while self.step < total:
+                for batch in self._loader():
+                    row, out = self.train_step(batch)
+                    self.step += 1
+                    self.position += 1
+                    self.schedules.advance()
+                    row["time_s"] = time.perf_counter() - t0
+                    self.history.append(row)
+                    done_here += 1
+                    if self.is_main:
+                        bar.update(1)
+                        bar.set_postfix(loss=f"{row['loss']:.4f}", lam=f"{row['lambda_r']:.2f}")
+                        if self.step % int(tr["log_every"]) == 0 or self.step == total:
+                            self._log(row, writer)
+                            self._warn_if_depth_saturated(out["pred"]["inv_depth"][0])
+                    if self.callback is not None:
+                        self.callback(self, row, out)
+                    self._stop_if_collapsed(row)
+                    stop = stop_after is not None and done_here >= int(stop_after)
+                    if self.step % every == 0 or self.step == total or stop:
+                        self.save()
+                    if stop:
+                        return self.history
+                    if self.step >= total:
+                        break
+                else:
+                    self.epoch += 1
+                    self.position = 0
+        finally:
+            bar.close()
         if self.distributed and tr.get("write_rank_hashes", False):
             # line 1: parameters as trained (identical through DDP's gradient all-reduce);
             # line 2: the full state after taking rank 0's BatchNorm running statistics (DDP
