@@ -249,13 +249,7 @@ def _mean_rows(rows: list[dict], kind) -> dict:
 
 def _odometry(traj: dict, out_dir) -> dict:
     """Chain the relative poses into trajectories (one per run of consecutive frames), score them."""
-    runs, run = [], []
-    for k in range(len(traj["gt"])):
-        if run and (traj["sequence"][k] != traj["sequence"][k - 1] or traj["index"][k] != traj["index"][k - 1] + 1):
-            runs.append(run)
-            run = []
-        run.append(k)
-    runs.append(run)
+    runs = [range(r.start, r.stop) for r in metrics.consecutive_runs(traj["index"], traj["sequence"])]
     snippet_errors, gt_all, pred_all, index_all = [], [], [], []
     for run in runs:
         # frames i0 .. ik and ik + 1 (the last item's successor)

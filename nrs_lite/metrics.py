@@ -271,6 +271,18 @@ def snippet_ate(gt_xyz, pred_xyz) -> float:
     return float(np.sqrt(np.sum((gt - scale * pred) ** 2)) / gt.shape[0])
 
 
+def consecutive_runs(index, sequence=None) -> list[slice]:
+    """Runs of consecutive frames: slices of the items where ``index`` (frame numbers) grows by one and
+    ``sequence`` (optional names, one per item) stays the same; a jump or a new sequence starts a new
+    run. Each run is chained into its own trajectory (:func:`chain_relative_poses`)."""
+    index = [int(i) for i in index]
+    if sequence is not None and len(sequence) != len(index):
+        raise ValueError(f"sequence: expected one name per index ({len(index)}), got {len(sequence)}")
+    cuts = [0] + [k for k in range(1, len(index)) if index[k] != index[k - 1] + 1
+                  or (sequence is not None and sequence[k] != sequence[k - 1])] + [len(index)]
+    return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+
+
 def chain_relative_poses(T_next_from_prev) -> torch.Tensor:
     """Integrate frame-to-frame poses into a trajectory.
 

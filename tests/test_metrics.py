@@ -220,6 +220,18 @@ def test_snippet_ate_by_hand():
     assert metrics.snippet_ate(gt + 3, pred - 1) == pytest.approx(math.sqrt(0.5) / 2)
 
 
+def test_consecutive_runs_split_on_jumps_and_new_sequences():
+    # frames 3 4 5 | 9 10 | (new sequence) 11 12 | 12 (a repeat is a jump too)
+    index = [3, 4, 5, 9, 10, 11, 12, 12]
+    seq = ["a", "a", "a", "a", "a", "b", "b", "b"]
+    runs = metrics.consecutive_runs(index, seq)
+    assert [(r.start, r.stop) for r in runs] == [(0, 3), (3, 5), (5, 7), (7, 8)]
+    assert [(r.start, r.stop) for r in metrics.consecutive_runs(index)] == [(0, 3), (3, 7), (7, 8)]
+    assert metrics.consecutive_runs([]) == []
+    with pytest.raises(ValueError, match="one name per index"):
+        metrics.consecutive_runs([0, 1], ["a"])
+
+
 def test_chain_relative_poses_and_snippet_stats():
     rng = np.random.default_rng(5)
     gt = random_trajectory(rng, 12)

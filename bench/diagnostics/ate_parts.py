@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nrs_lite.metrics import snippet_ate_errors
+from nrs_lite.metrics import consecutive_runs, snippet_ate_errors
 from nrs_lite.poses import rotation_angle_deg
 
 MIXES = {  # name: (rotation, direction, length) taken from the truth
@@ -60,12 +60,6 @@ def mixed_trajectory(gt, pred, rotation=False, direction=False, length=False) ->
     return np.stack(out)
 
 
-def _runs(n: int, index=None) -> list[slice]:
-    """Runs of consecutive frames (a jump in ``index`` starts a new one); one run without an index."""
-    cuts = [0] + ([] if index is None else [k for k in range(1, n) if index[k] != index[k - 1] + 1]) + [n]
-    return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
-
-
 def step_errors(gt, traj) -> tuple[np.ndarray, np.ndarray]:
     """Per step of one run: the angle (deg) between the translation of ``traj``'s step and the true one,
     and the rotation error (deg) of the step."""
@@ -79,7 +73,8 @@ def parts(gt, pred, index=None, with_steps: bool = False) -> dict:
     """{mix name: snippet ATE mean} (see ``MIXES``) over the runs of ``index`` with >= 5 frames; with
     ``with_steps`` {mix name: (ATE mean, median direction error deg, median rotation error deg)}."""
     gt, pred = np.asarray(gt, np.float64), np.asarray(pred, np.float64)
-    runs = [r for r in _runs(len(gt), index) if r.stop - r.start >= 5]
+    runs = [slice(0, len(gt))] if index is None else consecutive_runs(index)
+    runs = [r for r in runs if r.stop - r.start >= 5]
     if not runs:
         raise ValueError(f"trajectory: expected a run of at least 5 consecutive frames, got {len(gt)} frames")
     out = {}
