@@ -2,7 +2,11 @@
 # experimental recipe of docs/learning_the_ray_surface.md (late update), NOT the paper's: one learned
 # radially symmetric central camera (model.RadialRays, 18 numbers) instead of the per-frame ray
 # decoder, its rays at 100x the learning rate, learned first through a 2-pitch ray kernel that ramps
-# to the joint projection's 1 pitch over 30-50 % of training, every lr x0.1 from 80 %.
+# to the joint projection's 1 pitch over 30-50 % of training, every lr x0.1 from 80 %. From 50 % on
+# (schedules.mask_match_from) the mirror mask limits the matches instead of eq. 10's candidates: the
+# camera has moved out to the rim by then, and the cut kernel no longer pulls the ring's edges in
+# (three seeds, 2026-12-20: snippet ATE 0.036 / 0.040 / 0.057 against 0.042 / 0.044 / 0.072 without,
+# rays 9.9 / 8.8 / 8.0 degrees median against 15.2 / 11.9 / 10.9; docs/learning_the_ray_surface.md).
 out: results/catadioptric/nrs_radial/run
 data:
   root: data/synthetic/tables/catadioptric_64x96_t160_v24_s0_pan8_nod3   # the folder reproduce derives from data.synthetic
@@ -31,3 +35,4 @@ schedules:
     begin_fraction: 0.25
     end_fraction: 0.3
   ray_temperature_pitches: {start: 2, end: 1, begin_fraction: 0.3, end_fraction: 0.5}
+  mask_match_from: 0.5
