@@ -438,7 +438,8 @@ class NRSModel(nn.Module):
         radial camera learns the mirror better this way (3.1 against 5.7 degrees), but in joint training
         a dropped match costs nothing and the camera shrank towards its axis (47-49 degrees off at step 450).
         ``sched["mask_match"]`` (``schedules.mask_match_from``) switches a candidate mask to this mode
-        part-way through training.
+        part-way through training: from 50 % on, after the cut mask has moved the catadioptric radial
+        camera out to the rim, it no longer shrinks, and its rays end 8-10 degrees off instead of 11-15.
         """
         if not isinstance(cam, cameras.RaySurface):
             return cam.project(points)
