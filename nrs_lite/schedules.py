@@ -149,14 +149,13 @@ class TrainingSchedules:
         self.config = {"lambda_r": dict(lambda_r or {}), "temperature": dict(temperature or {}),
                        "window": dict(window or {}), "coarse_until": float(coarse_until),
                        "pitch": None if pitch is None else float(pitch)}
-        self._surface_from = None
-        if surface_centers_from is not None:
-            self.config["surface_centers_from"] = _check_fraction("surface_centers_from", surface_centers_from)
-            self._surface_from = self.config["surface_centers_from"] * self.total_steps
-        self._match_from = None
-        if mask_match_from is not None:
-            self.config["mask_match_from"] = _check_fraction("mask_match_from", mask_match_from)
-            self._match_from = self.config["mask_match_from"] * self.total_steps
+        # switches that turn on at a fraction of training (step, or None when never); the config keeps
+        # only the ones that are set, so checkpoints of runs without them still load
+        self._switch_steps = {}
+        for name, fraction in (("surface_centers", surface_centers_from), ("mask_match", mask_match_from)):
+            if fraction is not None:
+                self.config[f"{name}_from"] = _check_fraction(f"{name}_from", fraction)
+                self._switch_steps[name] = self.config[f"{name}_from"] * self.total_steps
         self._ray_width = None  # step -> ray kernel width in pitches
         if ray_temperature_pitches is not None:
             rt = ray_temperature_pitches
@@ -196,8 +195,8 @@ class TrainingSchedules:
         return {"lambda_r": self.lambda_r(s), "temperature": temperature,
                 "window": self.window(s), "coarse": coarse, "ray_temperature": ray_temperature,
                 "pitch_unit": self._pitch_unit,
-                "surface_centers": self._surface_from is not None and s >= self._surface_from,
-                "mask_match": self._match_from is not None and s >= self._match_from}
+                **{name: name in self._switch_steps and s >= self._switch_steps[name]
+                   for name in ("surface_centers", "mask_match")}}
 
     def advance(self) -> None:
         """Move to the next optimisation step."""
