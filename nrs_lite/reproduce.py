@@ -402,6 +402,14 @@ def aggregate(results: list[dict]) -> dict:
     return out
 
 
+def no_depth_seeds(results: list[dict]) -> list[list]:
+    """[seed, Abs Rel, constant depth's Abs Rel] of each seed whose depth is no better than a
+    median-scaled constant (``abs_rel_vs_constant >= 1``): a run that learned no depth (e.g. depth run
+    to max_depth, docs/learning_the_ray_surface.md), which a table must not pass off as a baseline."""
+    return [[int(r["config"].get("seed", 0)), r["depth"]["abs_rel"], r["depth_constant"]["abs_rel"]]
+            for r in results if r.get("abs_rel_vs_constant") is not None and r["abs_rel_vs_constant"] >= 1.0]
+
+
 def plan_table(
     table_name: str,
     fast: bool = False,
@@ -475,6 +483,10 @@ def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this
                 "paper_row": r.get("paper_row"),
             }
         )
+        entry["no_depth_seeds"] = no_depth_seeds(runs)
+        for seed, a, c in entry["no_depth_seeds"]:
+            _log(f"[{table_name}] {r['id']} seed {seed}: Abs Rel {a:.3f} is no better than constant depth's "
+                 f"{c:.3f}: that run did not learn depth")
         out_rows.append(entry)
 
     first = configs[selected[0]["id"]]
@@ -716,6 +728,12 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         # the median is the summary such a failure does not move
         med = [[r["row"], seed_ids[r["id"]]] + [_fmt(r.get(f"{c}_median", r.get(c))) for c in cols] for r in rows]
         lines += ["", "Median over seeds:", ""] + _md_table(per_head, med)
+    failed = [(r, f) for r in rows for f in r.get("no_depth_seeds") or []]
+    if failed:  # a ratio against such a row compares with a run that failed, not with the method
+        lines += ["", "**Runs that learned no depth** (Abs Rel no better than the constant-depth prediction; "
+                  "ratios against these rows compare with a failed run, not with the method):", ""]
+        lines += [f"- {r['row']} (`{r['id']}`), seed {seed}: Abs Rel {_fmt(a)}, constant depth {_fmt(c)}"
+                  for r, (seed, a, c) in failed]
     if not any(r.get("paper") for r in rows):
         lines += ["", "The paper reports this setting qualitatively only (no numbers to compare)."]
     figs = summary.get("figures") or []

@@ -298,6 +298,19 @@ def test_aggregate_reports_mean_std_median_and_every_seed():
     assert flat["abs_rel_z"] == 0.2 and flat["a1_z"] == 0.7 and flat["abs_rel"] == 0.3 and "kind_z" not in flat
 
 
+def test_runs_no_better_than_constant_depth_are_named():
+    """A seed whose Abs Rel is at or above the constant-depth prediction's learned no depth: the table
+    names it (a demo's pinhole row once trained that way and made every ratio against it look good)."""
+    def result(seed, abs_rel, const):
+        return {"config": {"seed": seed}, "depth": {"abs_rel": abs_rel}, "depth_constant": {"abs_rel": const},
+                "abs_rel_vs_constant": abs_rel / const}
+
+    runs = [result(0, 1.296, 1.227), result(1, 0.402, 1.227), result(2, 1.227, 1.227)]
+    assert reproduce.no_depth_seeds(runs) == [[0, 1.296, 1.227], [2, 1.227, 1.227]]
+    assert reproduce.no_depth_seeds(runs[1:2]) == []
+    assert reproduce.no_depth_seeds([{"config": {}, "pose": {"ate": 0.1}}]) == []  # no depth evaluated
+
+
 def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path, capsys, monkeypatch):
     """--seeds 2: every row twice (training seed 0 in the row's folder, seed 1 beside it), the table
     shows the mean ± sample std of the two metrics.json; --seeds 1 is the plain table again, from the
@@ -332,6 +345,10 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     for table_lines in (md.split("Per seed")[0], md.split("Per seed")[1].split("Median")[0], median):  # headers and separators agree
         bars = [line.count("|") for line in table_lines.splitlines() if line.startswith("|")]
         assert bars and len(set(bars)) == 1, bars
+    failed = [m["config"]["seed"] for m in per_seed if m["abs_rel_vs_constant"] >= 1.0]  # 2 steps: may learn nothing
+    assert [f[0] for f in row["no_depth_seeds"]] == failed
+    assert ("Runs that learned no depth" in md) == bool(failed)
+    assert all(f"(`pinhole_dummy`), seed {k}: Abs Rel" in md for k in failed)
 
     assert reproduce.main(argv) == 0  # one seed: the first seed's folder, skipped
     assert capsys.readouterr().err.count("done before, skipped") == 1
