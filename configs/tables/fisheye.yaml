@@ -25,8 +25,11 @@ fast:                  # dotted overrides of every row's config under --fast (an
   train.checkpoint_every: 100
   data.synthetic.train_frames: 60
   data.synthetic.val_frames: 16
-  train.automask_from: 20  # 20 steps without auto-masking first: in 400 steps on 60 frames the oracle's and the
-                           # decoder's translations otherwise trained reversed (2026-12-17: oracle Abs Rel 1.058 -> 0.322)
+  train.automask_from: 40  # 40 steps without auto-masking first: in 400 steps on 60 frames the oracle's and the
+                           # decoder's translations otherwise trained reversed (2026-12-17: oracle Abs Rel 1.058 -> 0.322
+                           # with 20); 40, not 20, since 2026-12-21: seeds 0-2, medians pinhole 0.506 vs 1.296 (its depth
+                           # ran to max_depth in 1 seed of 3 vs 2), decoder 0.447 vs 0.483, oracle 0.241 vs 0.339, radial
+                           # 0.401 vs 0.374 (docs/learning_the_ray_surface.md)
 real:                  # --data real: one config per row (configs/real/, prepared with data_scripts/multifov.py)
   pinhole_dummy: configs/real/multifov_pinhole.yaml
   nrs_dummy: configs/real/multifov_nrs.yaml
