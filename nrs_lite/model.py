@@ -39,7 +39,7 @@ import torch.nn.functional as F
 from nrs_lite import cameras, losses, projection
 from nrs_lite.networks import DepthRayNet, PoseNet
 
-__all__ = ["CAMERA_MODES", "RAY_MODES", "ConfigError", "NRSModel", "RadialRays", "flip_rays", "flip_pose"]
+__all__ = ["CAMERA_MODES", "RAY_MODES", "ConfigError", "NRSModel", "RadialCamera", "RadialRays", "flip_rays", "flip_pose"]
 
 CAMERA_MODES = ("pinhole_known", "pinhole_dummy", "pinhole_learned", "template_known",
                 "nrs_known", "nrs_dummy", "oracle")
@@ -129,26 +129,125 @@ class RadialRays(nn.Module):
         rho_k = torch.linspace(0, self.rho_max, knots, dtype=torch.float64)
         self.register_buffer("atan_step", torch.diff(torch.atan(rho_k)).float())  # the template's growth
 
-    def profile(self, rho: torch.Tensor) -> torch.Tensor:
+    def _scaled(self, lam=1.0):
+        """(centre offset, log aspect, log stretches) blended in by ``lam`` in parameter space: every
+        ``lam`` gives a radial camera, ``lam = 0`` the template itself (``ray_radial_projection: analytic``)."""
+        return lam * self.center, lam * self.log_aspect, lam * self.log_stretch
+
+    def _knot_values(self, log_stretch: torch.Tensor, dtype) -> torch.Tensor:
+        """delta_k at the K knots: delta_0 = 0, delta_k = sum_{j<k} atan_step_j (exp(w_j) - 1)."""
+        steps = self.atan_step.to(dtype) * torch.expm1(log_stretch.to(dtype))
+        return torch.cat([steps.new_zeros(1), steps.cumsum(0)])
+
+    def profile(self, rho: torch.Tensor, log_stretch: torch.Tensor | None = None, slope: bool = False):
         """theta(rho) = atan(rho) + delta(rho), delta piecewise linear on the knots (clamped), its knot
-        values delta_k = sum_{j<=k} atan_step_j (exp(w_j) - 1), delta_0 = 0."""
-        K = self.log_stretch.numel() + 1
+        values delta_k = sum_{j<=k} atan_step_j (exp(w_j) - 1), delta_0 = 0. With ``slope`` also
+        d theta / d rho (the segment's slope, 0 beyond rho_max, plus atan's)."""
+        w_k = self.log_stretch if log_stretch is None else log_stretch
+        K = w_k.numel() + 1
         t = (rho / self.rho_max).clamp(0, 1) * (K - 1)
         i = t.detach().floor().clamp(max=K - 2).long()
         w = t - i
-        steps = self.atan_step.to(rho.dtype) * torch.expm1(self.log_stretch.to(rho.dtype))
-        d = torch.cat([steps.new_zeros(1), steps.cumsum(0)])
-        return torch.atan(rho) + (1 - w) * d[i] + w * d[i + 1]
+        d = self._knot_values(w_k, rho.dtype)
+        theta = torch.atan(rho) + (1 - w) * d[i] + w * d[i + 1]
+        if not slope:
+            return theta
+        seg = (d[i + 1] - d[i]) * ((K - 1) / self.rho_max) * (rho < self.rho_max)
+        return theta, 1.0 / (1.0 + rho * rho) + seg
+
+    def _invert(self, theta: torch.Tensor, log_stretch: torch.Tensor):
+        """rho with profile(rho) = theta, and whether the profile reaches theta (no gradient).
+
+        On a knot segment theta(rho) = atan(rho) + a + s rho is increasing and concave, so Newton's
+        method from the segment's left end approaches the root from below without overshooting;
+        beyond rho_max delta is constant and rho = tan(theta - delta_K) in closed form."""
+        with torch.no_grad():
+            K = log_stretch.numel() + 1
+            rho_k = torch.linspace(0, self.rho_max, K, dtype=theta.dtype, device=theta.device)
+            d = self._knot_values(log_stretch, theta.dtype)
+            theta_k = torch.atan(rho_k) + d
+            i = (torch.searchsorted(theta_k, theta.contiguous(), right=True) - 1).clamp(0, K - 1)
+            inner = i < K - 1
+            j = i.clamp(max=K - 2)
+            s = (d[j + 1] - d[j]) * ((K - 1) / self.rho_max)
+            a = d[j] - s * rho_k[j]
+            rho = rho_k[j]
+            for _ in range(12):
+                f = torch.atan(rho) + a + s * rho - theta
+                rho = torch.minimum(rho - f / (1.0 / (1.0 + rho * rho) + s), rho_k[j + 1])
+            beyond = theta - d[-1]
+            reach = beyond < 0.5 * math.pi - 1e-4
+            outer = torch.tan(beyond.clamp(max=0.5 * math.pi - 1e-4)).clamp_min(self.rho_max)
+            rho = torch.where(inner, rho, outer)
+            return rho, inner | reach
+
+    def lift(self, u: torch.Tensor, v: torch.Tensor, lam=1.0):
+        """Unit rays (x, y, z) at pixels (u, v) of the camera blended in by ``lam`` (see :meth:`_scaled`)."""
+        c, a, w_k = self._scaled(lam)
+        c = c.to(u.dtype)
+        x = (u - self.cx - c[0]) / self.fx
+        y = (v - self.cy - c[1]) / (self.fy * a.to(u.dtype).exp())
+        rho = (x * x + y * y + 1e-12).sqrt()  # > 0: no 0/0 at the centre pixel
+        theta = self.profile(rho, w_k)
+        s = theta.sin() / rho
+        return s * x, s * y, theta.cos()
+
+    def project(self, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, lam=1.0):
+        """Camera-frame points -> pixels (u, v) and valid, in closed form: the polar angle of the point,
+        rho from the inverted profile, then the centre, aspect and focal length of :meth:`lift` undone.
+
+        The profile is inverted without gradient (:meth:`_invert`); one Newton step with the slope held
+        carries the implicit-function gradient, d rho = (d theta - d profile) / profile'."""
+        c, a, w_k = self._scaled(lam)
+        r2 = x * x + y * y
+        nonzero = r2 > 0
+        r = torch.sqrt(torch.where(nonzero, r2, torch.ones_like(r2)))  # 1 on the axis: finite gradients
+        theta = torch.atan2(torch.where(nonzero, r, torch.zeros_like(r)), z)
+        rho0, valid = self._invert(theta.detach(), w_k.detach())
+        at, slope = self.profile(rho0, w_k, slope=True)
+        rho = rho0 + (theta - at) / slope.detach()
+        # rho / r -> 1 / (z profile'(0)) on the optical axis
+        scale = torch.where(nonzero, rho / r, 1.0 / (torch.where(z != 0, z, torch.ones_like(z)) * slope.detach()))
+        c = c.to(x.dtype)
+        u = self.cx + c[0] + self.fx * scale * x
+        v = self.cy + c[1] + self.fy * a.to(x.dtype).exp() * scale * y
+        return u, v, valid & ((r2 > 0) | (z > 0))
 
     def forward(self, dtype=torch.float32) -> torch.Tensor:
         g = self.grid.to(dtype)
-        c = self.center.to(dtype)
-        x = (g[..., 0] - self.cx - c[0]) / self.fx
-        y = (g[..., 1] - self.cy - c[1]) / (self.fy * self.log_aspect.to(dtype).exp())
-        rho = (x * x + y * y + 1e-12).sqrt()  # > 0: no 0/0 at the centre pixel
-        theta = self.profile(rho)
-        s = theta.sin() / rho
-        return torch.stack([s * x, s * y, theta.cos()])[None]
+        return torch.stack(self.lift(g[..., 0], g[..., 1]))[None]
+
+
+class RadialCamera(cameras.Camera):
+    """The learned radial camera as an analytic camera (``model.ray_radial_projection: analytic``).
+
+    Experimental, not the paper's recipe: a camera of :class:`RadialRays`' family has a closed-form
+    projection (its polar-angle profile is monotone, so it can be inverted), so the points can be
+    projected exactly like the oracle's analytic model instead of through the softmax of eq. 10;
+    the camera's parameters then learn through the same bilinear image gradient as the poses, the
+    way parametric self-calibration learns a camera model end to end. ``lam`` (lambda_r) blends the
+    camera in from the template in parameter space (every lambda gives a radial camera); items with
+    ``flipped`` see the horizontally mirrored camera (the :func:`flip_rays` of the ray modes).
+    """
+
+    model = "radial_learned"
+
+    def __init__(self, radial: RadialRays, lam, flipped: torch.Tensor, dtype=torch.float32):
+        self.height, self.width = radial.grid.shape[:2]
+        self.batch, self.dtype, self.device = flipped.numel(), dtype, radial.grid.device
+        self.radial, self.lam, self.flipped = radial, lam, flipped.view(-1, 1, 1)
+
+    def _lift(self, u, v):
+        u = torch.where(self.flipped, (self.width - 1) - u, u)
+        x, y, z = self.radial.lift(u, v, self.lam)
+        return torch.where(self.flipped, -x, x), y, z, torch.ones_like(x, dtype=torch.bool)
+
+    def _project(self, x, y, z):
+        u, v, valid = self.radial.project(torch.where(self.flipped, -x, x), y, z, self.lam)
+        return torch.where(self.flipped, (self.width - 1) - u, u), v, valid
+
+    def to_meta(self) -> dict:
+        return {"model": self.model}
 
 
 class NRSModel(nn.Module):
@@ -233,6 +332,14 @@ class NRSModel(nn.Module):
             self.ray_radial = RadialRays(k["fx"], k["fy"], k["cx"], k["cy"], H, W,
                                          knots=16 if self.config.get("ray_radial_knots") is None else self.config["ray_radial_knots"],
                                          center=self.config.get("ray_radial_center") or "learned")
+        # ray_radial_projection: null / softmax = eq. 10 onto the radial camera's rays (blended in as a
+        # residual); analytic = its closed-form projection (RadialCamera), blended in parameter space
+        self.radial_projection = self.config.get("ray_radial_projection") or "softmax"
+        if self.radial_projection not in ("softmax", "analytic"):
+            raise ConfigError(f"model.ray_radial_projection: expected null, 'softmax' or 'analytic', got {self.radial_projection!r}")
+        if self.radial_projection == "analytic" and self.ray_radial is None:
+            raise ConfigError(f"model.ray_radial_projection: analytic needs camera_mode nrs_dummy/nrs_known with "
+                              f"ray_residual: radial, got camera_mode {mode!r}, ray_residual {residual!r}")
         self.grid_symmetry = self.config.get("ray_grid_symmetry")
         if self.grid_symmetry not in (None, "vertical"):
             raise ConfigError(f"model.ray_grid_symmetry: expected null or 'vertical', got {self.grid_symmetry!r}")
@@ -345,6 +452,8 @@ class NRSModel(nn.Module):
                 r = F.interpolate(self.ray_grid.to(dtype), size=(H, W), mode="bilinear", align_corners=True)
                 if self.grid_symmetry == "vertical":  # the residual of row v is that of row H-1-v with y negated
                     r = 0.5 * (r + r.flip(-2) * r.new_tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1))
+            elif self.radial_projection == "analytic":
+                return RadialCamera(self.ray_radial, self.lambda_r.to(dtype), flipped, dtype)
             else:  # Q_r = radial camera - template, blended in by lambda_r
                 r = self.ray_radial(dtype) - q0[:1]
             q = cameras.unit(q0[:1] + self.lambda_r.to(dtype) * r).expand(B, 3, H, W)
@@ -511,7 +620,7 @@ class NRSModel(nn.Module):
         # second projection of the detached points at the wider ray temperature
         # (a ray kernel equal to the schedule's is the joint projection: one projection, the same gradients)
         rt = sched.get("ray_temperature")
-        split = (rt is not None and self.learns_rays and float(sched.get("lambda_r", 1.0)) > 0
+        split = (rt is not None and self.learns_rays and isinstance(cam, cameras.RaySurface) and float(sched.get("lambda_r", 1.0)) > 0
                  and not math.isclose(float(rt), float(sched["temperature"]), rel_tol=1e-6))
         rays_net = pred["rays"].detach() if split else pred["rays"]
         cam_net = cameras.RaySurface(rays_net, cam.valid_mask()) if split else cam
@@ -570,7 +679,7 @@ class NRSModel(nn.Module):
             if sched["window"] is not None and surface and isinstance(cam, cameras.RaySurface):
                 centers = [projection.surface_center(poses.transform_points(Ts[c].detach(), points.detach()),
                                                      rays_net.detach(), ray_mask=_candidates(cam, cand)) for c in range(C)]
-            elif pred["template"] is not None and sched["window"] is not None:
+            elif pred["template"] is not None and sched["window"] is not None and isinstance(cam, cameras.RaySurface):
                 centers = [self.window_center(pred["template"], depth, Ts[c]) for c in range(C)]
             rep, synths = synthesize(cam_net, points, Ts, centers, temperature)
             sm = losses.smoothness_loss(pred["inv_depth"][s], target, mask) / (2 ** s)

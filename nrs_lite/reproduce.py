@@ -67,7 +67,7 @@ _NOT_HASHED = ("out", "device")
 _NOT_HASHED_TRAIN = ("progress", "checkpoint_every", "log_every", "stop_after", "tensorboard")
 _PINHOLE_MODES = ("pinhole_known", "pinhole_dummy", "pinhole_learned")
 _RAY_ONLY_MODEL_KEYS = ("ray_residual", "ray_grid_cell", "ray_grid_symmetry", "ray_radial_knots", "ray_radial_center",
-                        "window_center", "mask_candidates")
+                        "ray_radial_projection", "window_center", "mask_candidates")
 
 METRIC_NAMES = {
     "abs_rel": "Abs Rel",
