@@ -149,6 +149,8 @@ schedules:
                          # without its early pull, once the camera has moved out to the mask's edge. 0.5 on the
                          # catadioptric radial row: rays 8-10 deg median instead of 11-15, ATE lower in 3 seeds of 3;
                          # no gain on the fisheye (docs/learning_the_ray_surface.md, session 22)
+  radial_analytic_from: null  # experimental: from this fraction of training on, a learned radial camera
+                         # (model.ray_residual: radial) projects in closed form, as model.ray_radial_projection: analytic
   coarse_until: 0.0      # fraction of training that associates on the half-resolution ray surface (paper: all;
                          # at 64x96 the half-resolution search drops ~25% of the pixels and is ~0.5 px off)
 

@@ -419,7 +419,7 @@ class NRSModel(nn.Module):
             grid = cameras.pixel_grid(self.height, self.width, P.dtype, P.device)  # (1,H,W,2) pixel (u, v)
             return torch.where(ok[..., None], torch.stack([u, v], -1), grid.expand(*u.shape, 2))
 
-    def _camera(self, out: dict, flipped: torch.Tensor, B: int, device, dtype):
+    def _camera(self, out: dict, flipped: torch.Tensor, B: int, device, dtype, radial_analytic: bool = False):
         """The camera of this batch: a cameras.Camera (analytic) or a RaySurface (ray modes)."""
         H, W = self.height, self.width
         if self.mode in ("pinhole_known", "pinhole_dummy", "pinhole_learned"):
@@ -452,7 +452,7 @@ class NRSModel(nn.Module):
                 r = F.interpolate(self.ray_grid.to(dtype), size=(H, W), mode="bilinear", align_corners=True)
                 if self.grid_symmetry == "vertical":  # the residual of row v is that of row H-1-v with y negated
                     r = 0.5 * (r + r.flip(-2) * r.new_tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1))
-            elif self.radial_projection == "analytic":
+            elif self.radial_projection == "analytic" or radial_analytic:
                 return RadialCamera(self.ray_radial, self.lambda_r.to(dtype), flipped, dtype)
             else:  # Q_r = radial camera - template, blended in by lambda_r
                 r = self.ray_radial(dtype) - q0[:1]
@@ -478,8 +478,9 @@ class NRSModel(nn.Module):
         """True when the ray surface has learned parameters (nrs_known / nrs_dummy)."""
         return bool(self.ray_parameters())
 
-    def predict(self, image: torch.Tensor, flipped: torch.Tensor | None = None) -> dict:
-        """Depth and rays for target images (B,3,H,W) in [0,1].
+    def predict(self, image: torch.Tensor, flipped: torch.Tensor | None = None, radial_analytic: bool = False) -> dict:
+        """Depth and rays for target images (B,3,H,W) in [0,1]; ``radial_analytic`` (``sched["radial_analytic"]``):
+        a learned radial camera is returned as its analytic :class:`RadialCamera` even under the softmax.
 
         Returns a dict: ``depth`` (B,1,H,W) range along the unit rays, ``z_depth`` (B,1,H,W),
         ``rays`` (B,3,H,W) unit (OpenCV frame), ``camera`` (a cameras.Camera used for
@@ -493,7 +494,7 @@ class NRSModel(nn.Module):
         B = image.shape[0]
         flipped = self._flip_mask(flipped, B, image.device)
         out = self.depth_net(image)
-        cam = self._camera(out, flipped, B, image.device, image.dtype)
+        cam = self._camera(out, flipped, B, image.device, image.dtype, radial_analytic)
         rays = cam.rays().expand(B, 3, self.height, self.width)
         # pinhole modes predict z-depth (eq. 2): range = z / Q_z; ray modes predict range (eq. 7)
         to_range = 1.0 / rays[:, 2:3].clamp_min(1e-6) if isinstance(cam, cameras.Pinhole) else None
@@ -602,7 +603,7 @@ class NRSModel(nn.Module):
         net_contexts = contexts if net_contexts is None else net_contexts
         with torch.no_grad():
             self.lambda_r.fill_(float(sched.get("lambda_r", 1.0)))
-        pred = self.predict(net_input, flipped)
+        pred = self.predict(net_input, flipped, radial_analytic=bool(sched.get("radial_analytic")))
         B, C = contexts.shape[:2]
         cam = pred["camera"]
         mask = pred["valid"].expand(B, 1, self.height, self.width)

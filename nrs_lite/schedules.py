@@ -126,6 +126,8 @@ class TrainingSchedules:
             surface (``at()``: ``surface_centers``), see ``model.window_center``.
         mask_match_from: fraction of training from which a candidate mask limits the matches instead
             of the candidates (``at()``: ``mask_match``; ``model.mask_candidates: match`` from then on).
+        radial_analytic_from: fraction of training from which a learned radial camera projects in closed
+            form (``at()``: ``radial_analytic``; ``model.ray_radial_projection: analytic`` from then on).
         pitch: angular pitch in radians of the template ray field (see ``projection.angular_pitch``).
         ray_temperature_pitches: kernel width (full-resolution pitches) of the ray surface's own
             projection (decoupled ray gradient, :meth:`nrs_lite.model.NRSModel.forward`); ``at()``
@@ -144,7 +146,7 @@ class TrainingSchedules:
     def __init__(self, total_steps: int, lambda_r: dict | None = None, temperature: dict | None = None,
                  window: dict | None = None, coarse_until: float = 0.0, pitch: float | None = None,
                  ray_temperature_pitches: float | dict | None = None, surface_centers_from: float | None = None,
-                 mask_match_from: float | None = None):
+                 mask_match_from: float | None = None, radial_analytic_from: float | None = None):
         self.total_steps = int(total_steps)
         self.config = {"lambda_r": dict(lambda_r or {}), "temperature": dict(temperature or {}),
                        "window": dict(window or {}), "coarse_until": float(coarse_until),
@@ -152,7 +154,8 @@ class TrainingSchedules:
         # switches that turn on at a fraction of training (step, or None when never); the config keeps
         # only the ones that are set, so checkpoints of runs without them still load
         self._switch_steps = {}
-        for name, fraction in (("surface_centers", surface_centers_from), ("mask_match", mask_match_from)):
+        for name, fraction in (("surface_centers", surface_centers_from), ("mask_match", mask_match_from),
+                               ("radial_analytic", radial_analytic_from)):
             if fraction is not None:
                 self.config[f"{name}_from"] = _check_fraction(f"{name}_from", fraction)
                 self._switch_steps[name] = self.config[f"{name}_from"] * self.total_steps
@@ -181,7 +184,7 @@ class TrainingSchedules:
 
     def at(self, step: int | None = None) -> dict:
         """Values at ``step`` (default: the current step): lambda_r, temperature, window, coarse,
-        ray_temperature, pitch_unit, surface_centers, mask_match."""
+        ray_temperature, pitch_unit, surface_centers, mask_match, radial_analytic."""
         s = self.step if step is None else int(step)
         coarse = self.coarse(s)
         temperature = float(self.temperature(s))
@@ -196,7 +199,7 @@ class TrainingSchedules:
                 "window": self.window(s), "coarse": coarse, "ray_temperature": ray_temperature,
                 "pitch_unit": self._pitch_unit,
                 **{name: name in self._switch_steps and s >= self._switch_steps[name]
-                   for name in ("surface_centers", "mask_match")}}
+                   for name in ("surface_centers", "mask_match", "radial_analytic")}}
 
     def advance(self) -> None:
         """Move to the next optimisation step."""

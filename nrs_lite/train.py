@@ -154,9 +154,15 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     factor = 0.1 if factor is None else factor
     for where, value in (("train.lr_decay_at", tr.get("lr_decay_at")), ("train.ray_lr_decay_at", tr.get("ray_lr_decay_at")),
                          ("schedules.surface_centers_from", cfg["schedules"].get("surface_centers_from")),
-                         ("schedules.mask_match_from", cfg["schedules"].get("mask_match_from"))):
+                         ("schedules.mask_match_from", cfg["schedules"].get("mask_match_from")),
+                         ("schedules.radial_analytic_from", cfg["schedules"].get("radial_analytic_from"))):
         if value is not None and (isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value <= 1)):
             raise ConfigError(f"{where}: expected null or a fraction of training in [0, 1], got {value!r}")
+    m = cfg["model"]
+    radial = mode in ("nrs_known", "nrs_dummy") and m.get("ray_residual") == "radial"
+    if cfg["schedules"].get("radial_analytic_from") is not None and not radial:
+        raise ConfigError(f"schedules.radial_analytic_from: needs a learned radial camera (camera_mode nrs_dummy/nrs_known, "
+                          f"model.ray_residual: radial), got camera_mode {mode!r}, ray_residual {m.get('ray_residual')!r}")
     start = tr.get("automask_from")
     if start is not None and (isinstance(start, bool) or not isinstance(start, int) or start < 0):
         raise ConfigError(f"train.automask_from: expected null or a step >= 0, got {start!r}")
@@ -401,7 +407,8 @@ class Trainer:
                                            s["coarse_until"], pitch=pitch if pitch else 1e-2,
                                            ray_temperature_pitches=s.get("ray_temperature_pitches"),
                                            surface_centers_from=s.get("surface_centers_from"),
-                                           mask_match_from=s.get("mask_match_from"))
+                                           mask_match_from=s.get("mask_match_from"),
+                                           radial_analytic_from=s.get("radial_analytic_from"))
         self._softmax = pitch is not None  # the softmax projection (and its temperature) is used
         self.sampler = torch.utils.data.DistributedSampler(
             self.dataset, num_replicas=self.world_size, rank=self.rank, shuffle=True, seed=int(self.cfg["seed"]))

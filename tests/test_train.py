@@ -458,6 +458,141 @@ def test_radial_rays_gradients_match_finite_differences_in_float64():
     assert torch.autograd.gradcheck(rays, args)
 
 
+def _radial_fitted_to_a_cv2_fisheye(H, W, knots=12):
+    """A radial camera (``ray_radial_projection: analytic``) fitted to the rays of a cv2.fisheye model
+    with its own centre and pixel aspect; returns (model, K, D)."""
+    model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial",
+                      "ray_radial_knots": knots, "ray_radial_projection": "analytic"})
+    K = np.array([[34.0, 0, 30.7], [0, 37.0, 16.2], [0, 0, 1]])
+    D = np.array([0.05, -0.01, 0.002, 0.0])
+    v, u = np.mgrid[0:H, 0:W]
+    uv = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
+    xy = cv2.fisheye.undistortPoints(uv[None], K, D, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15))[0]
+    truth = torch.nn.functional.normalize(torch.from_numpy(np.concatenate([xy, np.ones((len(uv), 1))], 1)), dim=1)
+    truth = truth.T.reshape(1, 3, H, W).float()
+    opt = torch.optim.Adam(model.ray_radial.parameters(), lr=0.02)
+    for _ in range(400):
+        loss = (1 - (model.ray_radial() * truth).sum(1)).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return model, K, D
+
+
+def test_analytic_radial_camera_projects_like_cv2_fisheye_and_starts_as_the_template():
+    # model.ray_radial_projection: analytic -- the learned radial camera's closed-form projection, against
+    # an independent one: cv2.fisheye.projectPoints of the Kannala-Brandt camera it was fitted to
+    from nrs_lite import cameras
+    from nrs_lite.model import RadialCamera
+
+    H, W = 32, 64
+    model, K, D = _radial_fitted_to_a_cv2_fisheye(H, W)
+    gen = torch.Generator().manual_seed(0)
+    theta = torch.rand(4000, generator=gen, dtype=torch.float64) * math.radians(80)
+    phi = torch.rand(4000, generator=gen, dtype=torch.float64) * 2 * math.pi
+    rng = 1 + 20 * torch.rand(4000, generator=gen, dtype=torch.float64)
+    P = torch.stack([theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()]) * rng  # (3, N)
+    ref = cv2.fisheye.projectPoints(P.T.numpy()[None], np.zeros(3), np.zeros(3), K, D)[0][0]
+    inside = (ref[:, 0] > 0) & (ref[:, 0] < W - 1) & (ref[:, 1] > 0) & (ref[:, 1] < H - 1)
+    assert inside.sum() > 500
+    points = P.float().reshape(1, 3, 1, -1).repeat(2, 1, 1, 1)
+    points[1, 0] *= -1  # the flipped item sees the mirrored world
+    cam = model.predict(torch.rand(2, 3, H, W), flipped=torch.tensor([False, True]))["camera"]
+    assert isinstance(cam, RadialCamera)
+    uv, valid = cam.project(points)
+    err = (uv[0, 0] - torch.from_numpy(ref).float()).norm(dim=-1)[torch.from_numpy(inside)]
+    assert bool(valid[0, 0][torch.from_numpy(inside)].all())
+    assert err.median() < 0.05 and err.max() < 0.3, (err.median(), err.max())  # the fit is 0.05 deg median off
+    torch.testing.assert_close(uv[1, 0, :, 0], (W - 1) - uv[0, 0, :, 0])
+    torch.testing.assert_close(uv[1, 0, :, 1], uv[0, 0, :, 1])
+    # its own rays project back to their pixels, at any blend; blended out (lambda_r = 0) it is the template
+    grid = cameras.pixel_grid(H, W, torch.float32)[0]
+    for lam in (0.0, 0.5, 1.0):
+        cam = RadialCamera(model.ray_radial, torch.tensor(lam), torch.tensor([False, True]))
+        uv, valid = cam.project(5.0 * cam.rays())
+        assert bool(valid.all()) and float((uv.detach() - grid).abs().max()) < 1e-3, lam
+    template = cameras.Pinhole(W / 2, H / 2, W / 2, H / 2, H, W)
+    blended_out = RadialCamera(model.ray_radial, torch.tensor(0.0), torch.tensor([False]))
+    Pf = P[:, :200].float().reshape(1, 3, 10, 20)
+    torch.testing.assert_close(blended_out.project(Pf)[0], template.project(Pf)[0], atol=1e-3, rtol=1e-5)
+    torch.testing.assert_close(blended_out.rays(), template.rays())
+
+
+def test_analytic_radial_projection_gradients_match_finite_differences_in_float64():
+    from nrs_lite.model import RadialCamera
+
+    radial = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 32, "ray_residual": "radial",
+                       "ray_radial_knots": 5}).ray_radial.double()
+    torch.manual_seed(0)
+    names = ("center", "log_aspect", "log_stretch")
+    args = tuple((getattr(radial, n).detach() + 0.1 * torch.randn_like(getattr(radial, n))).requires_grad_(True)
+                 for n in names)
+    points = torch.randn(1, 3, 3, 4, dtype=torch.float64)
+    points[:, :2] *= 0.4
+    points[:, 2] = points[:, 2].abs() + 0.5  # within ~60 deg of the axis, which this profile reaches
+    points.requires_grad_(True)
+
+    class Projected(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.radial = radial
+
+        def forward(self, P):
+            uv, valid = RadialCamera(self.radial, 0.7, torch.tensor([False]), torch.float64).project(P)
+            assert bool(valid.all())
+            return uv
+
+    wrapper = Projected()
+
+    def project(P, *params):
+        return torch.func.functional_call(wrapper, {f"radial.{n}": p for n, p in zip(names, params)}, (P,))
+
+    assert torch.autograd.gradcheck(project, (points,) + args)
+    # a polar angle the profile does not reach (the template's ends at 90 deg) projects nowhere
+    template = RadialCamera(radial, 0.0, torch.tensor([False]), torch.float64)
+    far = torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.5, 0.5, 1.0]], dtype=torch.float64)
+    assert template.project(far.T.reshape(1, 3, 1, 4))[1].tolist() == [[[False, False, False, True]]]
+
+
+def test_analytic_radial_projection_trains_the_camera_without_the_softmax(monkeypatch):
+    H, W = 32, 64
+    cfg = {"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial",
+           "ray_radial_projection": "analytic"}
+    model = NRSModel(cfg)
+
+    def no_softmax(*args, **kwargs):
+        raise AssertionError("the analytic radial camera must not use the softmax projection")
+
+    monkeypatch.setattr(projection, "softmax_project", no_softmax)
+    target, contexts = torch.rand(2, 3, H, W), torch.rand(2, 2, 3, H, W)
+    sched = {"lambda_r": 1.0, "temperature": 1e-4, "window": 9, "ray_temperature": 1e-3}
+    out = model(target, contexts, sched, flipped=torch.tensor([False, True]))
+    out["loss"].backward()
+    grads = [p.grad for p in model.ray_radial.parameters()]
+    assert torch.isfinite(out["loss"]) and all(g is not None and float(g.abs().sum()) > 0 for g in grads)
+    for mode, residual in (("pinhole_dummy", "radial"), ("nrs_dummy", "decoder")):
+        with pytest.raises(ConfigError) as info:
+            NRSModel(dict(cfg, camera_mode=mode, ray_residual=residual))
+        assert "ray_radial_projection" in _one_line(info.value)
+    with pytest.raises(ConfigError) as info:
+        NRSModel(dict(cfg, ray_radial_projection="exact"))
+    assert "exact" in _one_line(info.value)
+    # schedules.radial_analytic_from: the softmax row's radial camera projects in closed form from that fraction on
+    from nrs_lite.model import RadialCamera
+    from nrs_lite.schedules import TrainingSchedules
+
+    s = TrainingSchedules(10, pitch=0.02, radial_analytic_from=0.5)
+    assert [s.at(k)["radial_analytic"] for k in (0, 4, 5, 9)] == [False, False, True, True]
+    softmax_row = NRSModel(dict(cfg, ray_radial_projection=None))
+    assert not isinstance(softmax_row.predict(target)["camera"], RadialCamera)
+    assert isinstance(softmax_row.predict(target, radial_analytic=True)["camera"], RadialCamera)
+    out = softmax_row(target, contexts, dict(sched, radial_analytic=True))  # the softmax would raise
+    assert torch.isfinite(out["loss"])
+    with pytest.raises(ConfigError) as info:
+        load_config(None, {"model.camera_mode": "nrs_dummy", "schedules.radial_analytic_from": 0.5})
+    assert "radial_analytic_from" in _one_line(info.value) and "decoder" in _one_line(info.value)
+
+
 def test_vertically_symmetric_grid_mirrors_rows_about_the_centre_line():
     # a known pinhole with cy = (H-1)/2 is itself mirror-symmetric: with the tied residual the rays
     # of row v are those of row H-1-v with y negated, whatever the grid holds
