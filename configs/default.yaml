@@ -151,6 +151,7 @@ schedules:
                          # no gain on the fisheye (docs/learning_the_ray_surface.md, session 22)
   radial_analytic_from: null  # experimental: from this fraction of training on, a learned radial camera
                          # (model.ray_residual: radial) projects in closed form, as model.ray_radial_projection: analytic
+                         # (other cameras ignore it, as the pinhole rows ignore the softmax's schedules)
   coarse_until: 0.0      # fraction of training that associates on the half-resolution ray surface (paper: all;
                          # at 64x96 the half-resolution search drops ~25% of the pixels and is ~0.5 px off)
 

@@ -158,11 +158,6 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
                          ("schedules.radial_analytic_from", cfg["schedules"].get("radial_analytic_from"))):
         if value is not None and (isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value <= 1)):
             raise ConfigError(f"{where}: expected null or a fraction of training in [0, 1], got {value!r}")
-    m = cfg["model"]
-    radial = mode in ("nrs_known", "nrs_dummy") and m.get("ray_residual") == "radial"
-    if cfg["schedules"].get("radial_analytic_from") is not None and not radial:
-        raise ConfigError(f"schedules.radial_analytic_from: needs a learned radial camera (camera_mode nrs_dummy/nrs_known, "
-                          f"model.ray_residual: radial), got camera_mode {mode!r}, ray_residual {m.get('ray_residual')!r}")
     start = tr.get("automask_from")
     if start is not None and (isinstance(start, bool) or not isinstance(start, int) or start < 0):
         raise ConfigError(f"train.automask_from: expected null or a step >= 0, got {start!r}")

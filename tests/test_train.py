@@ -589,8 +589,8 @@ def test_analytic_radial_projection_trains_the_camera_without_the_softmax(monkey
     out = softmax_row(target, contexts, dict(sched, radial_analytic=True))  # the softmax would raise
     assert torch.isfinite(out["loss"])
     with pytest.raises(ConfigError) as info:
-        load_config(None, {"model.camera_mode": "nrs_dummy", "schedules.radial_analytic_from": 0.5})
-    assert "radial_analytic_from" in _one_line(info.value) and "decoder" in _one_line(info.value)
+        load_config(None, {"schedules.radial_analytic_from": 1.5})
+    assert "radial_analytic_from" in _one_line(info.value)
 
 
 def test_vertically_symmetric_grid_mirrors_rows_about_the_centre_line():
