@@ -53,6 +53,16 @@ class ConfigError(ValueError):
     """A configuration that cannot run; the message is one line saying what is wrong."""
 
 
+def _on_mask(mask: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """(B,H,W) bool: matches ``uv`` (B,H,W,2) whose bilinear footprint lies on ``mask`` (B or 1,1,H,W)
+    pixels only, the mask sampled as the loss samples the context (:func:`nrs_lite.warp.warp`)."""
+    from nrs_lite import warp
+
+    m = mask.to(uv.dtype).expand(uv.shape[0], 1, *mask.shape[-2:])
+    footprint, inside = warp.warp(m, uv.detach())
+    return inside[:, 0] & (footprint[:, 0] > 1 - 1e-6)
+
+
 def flip_rays(rays: torch.Tensor) -> torch.Tensor:
     """Ray field of the horizontally flipped camera: flip the map left-right AND negate x.
 
@@ -551,6 +561,11 @@ class NRSModel(nn.Module):
         part-way through training: from 50 % on, after the cut mask has moved the catadioptric radial
         camera out to the rim, it no longer shrinks, and its rays end 8-10 degrees off instead of 11-15.
         """
+        if isinstance(cam, RadialCamera):
+            # closed form; a learned camera has no domain edge of its own (a fisheye's image circle, a
+            # mirror's ring): with ray_mask a match is valid only where its bilinear footprint is on the mask
+            uv, valid = cam.project(points)
+            return (uv, valid) if ray_mask is None else (uv, valid & _on_mask(ray_mask, uv))
         if not isinstance(cam, cameras.RaySurface):
             return cam.project(points)
         # schedules.mask_match_from: a candidate mask becomes a match mask from that fraction of training on
@@ -560,13 +575,7 @@ class NRSModel(nn.Module):
                                                center=center if sched["window"] is not None else None,
                                                ray_mask=_candidates(cam, None if after else ray_mask), return_valid=True,
                                                coarse=bool(sched.get("coarse", False)))
-        if after:
-            from nrs_lite import warp
-
-            m = ray_mask.to(uv.dtype).expand(uv.shape[0], 1, *ray_mask.shape[-2:])
-            footprint, inside = warp.warp(m, uv.detach())  # the mask sampled as the loss samples the context
-            valid = valid & inside[:, 0] & (footprint[:, 0] > 1 - 1e-6)
-        return uv, valid
+        return uv, (valid & _on_mask(ray_mask, uv)) if after else valid
 
     def forward(self, target: torch.Tensor, contexts: torch.Tensor, sched: dict,
                 net_input: torch.Tensor | None = None, net_contexts: torch.Tensor | None = None,

@@ -570,6 +570,16 @@ def test_analytic_radial_projection_trains_the_camera_without_the_softmax(monkey
     out["loss"].backward()
     grads = [p.grad for p in model.ray_radial.parameters()]
     assert torch.isfinite(out["loss"]) and all(g is not None and float(g.abs().sum()) > 0 for g in grads)
+    # with a mask (an image circle, a mirror) a match counts only where its bilinear footprint is on it
+    cam = model.predict(target[:1])["camera"]
+    left = torch.zeros(1, 1, H, W, dtype=torch.bool)
+    left[..., : W // 2] = True
+    points = 4.0 * cam.rays().detach()
+    uv, ok = model.project(cam, points, sched, ray_mask=left)
+    uv_all, ok_all = model.project(cam, points, sched)
+    assert torch.equal(uv, uv_all) and bool(ok_all.all())
+    inner = (slice(1, H - 1), slice(1, W - 1))  # the image's border pixels may round off it (warp's inside)
+    assert torch.equal(ok[0][inner], (uv[0, ..., 0] < W // 2 - 1 + 1e-3)[inner])
     for mode, residual in (("pinhole_dummy", "radial"), ("nrs_dummy", "decoder")):
         with pytest.raises(ConfigError) as info:
             NRSModel(dict(cfg, camera_mode=mode, ray_residual=residual))
