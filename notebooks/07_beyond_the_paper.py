@@ -23,7 +23,8 @@
 # - quantify the stability of a per-frame ray surface (coefficient of variation, sec. 4.2.1) and
 #   compare it with a per-camera shared surface (the mean over frames);
 # - choose the window size, window centre and temperature of `projection.softmax_project`
-#   (eq. 10, sec. 4.3) from their accuracy and cost.
+#   (eq. 10, sec. 4.3) from their accuracy and cost, and compare it with the closed-form
+#   projection of a camera model that has one (the learned radial camera).
 #
 # **Prerequisites:** notebooks 02 (ray surfaces, $\mathbf P = \mathbf S + D\,\mathbf Q$) and 03
 # (softmax projection, temperature as an angular width); notebook 04 (learning a ray surface)
@@ -401,6 +402,68 @@ plt.show()
 # size, still far below the full search). Kernels of about 0.5 pitch are accurate at every pixel;
 # narrower ones snap towards whole pixels, wider ones blur (the p95 column).
 #
+# ## 5. A camera with a closed form: the learned radial camera without the softmax
+#
+# The softmax search exists because a free ray surface has no inverse. The kit's experimental
+# radial camera (`model.RadialRays`: a centre, a pixel aspect and a monotone polar-angle profile
+# $\theta(\rho)$ on 16 knots, 18 numbers) has one: `model.RadialCamera` inverts the profile
+# (Newton's method on each knot segment, where $\theta(\rho)$ is increasing and concave), then
+# undoes the aspect and the centre. We fit the radial camera to the true rays (the tables'
+# `nrs_radial` rows learn it from the video; here the answer is given) and project the points of
+# section 4 twice with that one camera: in closed form, and with eq. 10 onto its rays (window 15 on
+# the template's projection, 0.5 pitch). Both are compared with the true camera's projection.
+
+# %%
+from nrs_lite.model import RadialCamera, RadialRays  # noqa: E402  (introduced here)
+
+radial = RadialRays(W / 2, H / 2, W / 2, H / 2, H, W)  # starts as the dummy template
+opt = torch.optim.Adam(radial.parameters(), lr=0.02)
+for _ in range(150 if FAST else 400):
+    loss = (1 - (radial()[0] * true_rays[0]).sum(0))[circle[0, 0]].mean()
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+radial_cam = RadialCamera(radial, 1.0, torch.tensor([False]))
+with torch.no_grad():
+    fit = metrics.ray_angular_error(radial_cam.rays(), true_rays, circle)
+    print(f"radial camera fitted to the true rays: {fit['median_deg']:.3f} deg median, {fit['p95_deg']:.3f} p95")
+    tau15 = projection.temperature_for_width(0.5 * pitch)
+    compared = {}
+    for name, project in (
+        ("closed form (RadialCamera)", lambda: radial_cam.project(pts)),
+        ("softmax, window 15 (eq. 10)", lambda: projection.softmax_project(
+            pts, radial_cam.rays(), tau15, window=15, center=center_tmpl, ray_mask=circle, return_valid=True)),
+    ):
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            uv, ok = project()
+            times.append(time.perf_counter() - t0)
+        ok = ok & warp.warp(circle.float(), uv)[0][:, 0].gt(1 - 1e-6)  # matches on the image circle
+        sel = good & ok
+        err = (uv - uv_true).norm(dim=-1)[sel]
+        compared[name] = {"median_px": float(err.median()), "p95_px": float(torch.quantile(err, 0.95)),
+                          "valid": float(sel.sum() / good.sum()), "ms": 1000 * min(times)}
+closed_ms = compared["closed form (RadialCamera)"]["ms"]  # the baseline, measured in this run
+print(f"{'projection':>28s} {'median px':>10s} {'p95 px':>8s} {'valid':>6s} {'ms':>7s} {'x closed':>9s}")
+for name, r in compared.items():
+    print(f"{name:>28s} {r['median_px']:10.3f} {r['p95_px']:8.3f} {r['valid']:6.1%} {r['ms']:7.2f} "
+          f"{r['ms'] / closed_ms:9.1f}")
+
+# %% [markdown]
+# Read the table: with the same camera both projections are about as accurate (their error is
+# mostly the fit's, largest at the image circle's edge); the closed form needs no window to cover
+# the motion and no temperature, and costs less (the `x closed` column, this run's own baseline).
+# Its matches that leave the image circle are dropped, where eq. 10 with the circle as its candidate
+# mask pulls them onto the edge (the `valid` column). Trained with it, though, the camera learns
+# worse (docs/learning_the_ray_surface.md, "The learned radial camera in closed form"): projected in
+# closed form from the start of its blend (`model.ray_radial_projection: analytic`) the fisheye
+# camera moves from 38.6 to only 15.6 degrees median by the end, since the bilinear image gradient of
+# an exact projection sees about a pixel around each match, while the 2-pitch ray kernel of eq. 10
+# carries it to ~4 degrees in 250 steps. Switched to the closed form once that kernel has done its
+# work (`schedules.radial_analytic_from: 0.5`) the runs are faster, but depth was not better in the
+# seeds measured.
+#
 # ## Summary
 #
 # - A learned ray surface *is* a calibration: `calibrate.fit_kannala_brandt` / `fit_unified` turn
@@ -415,6 +478,9 @@ plt.show()
 #   its error with the per-frame ones above.
 # - `softmax_project`: window ≥ motion (or centred on a template projection), kernel ≈ 0.5 pitch;
 #   the cost grows with $k^2$, the full search with $(HW)^2$.
+# - A camera model with an inverse (here the learned radial camera, `model.RadialCamera`) projects in
+#   closed form: exact and cheap, but its gradient is local, and at this scale the wide softmax
+#   kernel is what moves a camera far from its template.
 #
 # ## Exercises
 #
