@@ -50,6 +50,8 @@ model:
                          # seed 2 saturated at max_depth without it); without, it fixes depth's and translation's scale
   init_depth: null       # metres the untrained depth network predicts (its heads' bias); null = the sigmoid's midpoint,
                          # 2/(1/min_depth + 1/max_depth) = 0.2 m (monodepth2), a factor 2 above min_depth
+  template_center: null  # experimental: the dummy pinhole's centre; null = the paper's (W/2, H/2); image = the image's
+                         # centre ((W-1)/2, (H-1)/2), pixel centres being at integers here (docs, session 24)
   pose_init: null        # null: PoseNet's output conv random (Zhou et al.); zero: it starts at zero, no motion, so the
                          # translation's direction comes from the first gradients, not from a random initial output
   num_scales: 1          # multi-scale depth outputs in the loss (monodepth2 uses 4; 1 is ~2x faster)

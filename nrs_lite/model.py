@@ -295,6 +295,13 @@ class NRSModel(nn.Module):
         if H % 32 or W % 32:
             raise ConfigError(f"image size: expected height and width multiples of 32, got {H}x{W}")
         self.height, self.width = H, W
+        # the dummy pinhole (the paper's f = c = (W/2, H/2)); model.template_center: image puts c at the
+        # image's centre in this kit's pixel convention (pixel centres at integers): ((W-1)/2, (H-1)/2)
+        template_center = self.config.get("template_center")
+        if template_center not in (None, "image"):
+            raise ConfigError(f"model.template_center: expected null (the paper's W/2, H/2) or 'image', got {template_center!r}")
+        c = ((W - 1) / 2, (H - 1) / 2) if template_center == "image" else (W / 2, H / 2)
+        self.dummy = {"fx": W / 2, "fy": H / 2, "cx": c[0], "cy": c[1]}
         meta = self.config.get("camera")
         residual = self.config.get("ray_residual", "decoder")
         if residual not in ("decoder", "grid", "radial"):
@@ -338,7 +345,7 @@ class NRSModel(nn.Module):
             self.ray_grid = nn.Parameter(torch.zeros(1, 3, H // cell, W // cell))
         self.ray_radial = None
         if learned and residual == "radial":
-            k = _pinhole_params(meta, mode) if mode == "nrs_known" else {"fx": W / 2, "fy": H / 2, "cx": W / 2, "cy": H / 2}
+            k = _pinhole_params(meta, mode) if mode == "nrs_known" else self.dummy
             self.ray_radial = RadialRays(k["fx"], k["fy"], k["cx"], k["cy"], H, W,
                                          knots=16 if self.config.get("ray_radial_knots") is None else self.config["ray_radial_knots"],
                                          center=self.config.get("ray_radial_center") or "learned")
@@ -383,7 +390,7 @@ class NRSModel(nn.Module):
                                   f"got camera {None if not meta else meta.get('model')!r} and no rays")
         if mode in RAY_MODES:
             if mode == "nrs_dummy":
-                q0 = cameras.Pinhole(W / 2, H / 2, W / 2, H / 2, H, W).rays()
+                q0 = cameras.Pinhole(*(self.dummy[n] for n in ("fx", "fy", "cx", "cy")), H, W).rays()
             else:
                 k = self.known
                 q0 = cameras.Pinhole(k["fx"], k["fy"], k["cx"], k["cy"], H, W).rays()
@@ -402,7 +409,7 @@ class NRSModel(nn.Module):
     def _template_pinhole(self, flipped: torch.Tensor, B: int, device, dtype):
         """The pinhole camera whose rays are the template Q0 of a ray mode (flips followed like Q0)."""
         H, W = self.height, self.width
-        k = self.known or {"fx": W / 2, "fy": H / 2, "cx": W / 2, "cy": H / 2}
+        k = self.known or self.dummy
         fx, fy, cx, cy = (torch.full((B,), k[n], dtype=dtype, device=device) for n in ("fx", "fy", "cx", "cy"))
         if self.mode != "nrs_dummy":
             cx = torch.where(flipped, (W - 1) - cx, cx)
@@ -436,7 +443,7 @@ class NRSModel(nn.Module):
             if self.mode == "pinhole_learned":
                 fx, fy, cx, cy = out["intrinsics"].to(dtype).unbind(1)
             else:
-                k = self.known or {"fx": W / 2, "fy": H / 2, "cx": W / 2, "cy": H / 2}
+                k = self.known or self.dummy
                 fx, fy, cx, cy = (torch.full((B,), k[n], dtype=dtype, device=device) for n in ("fx", "fy", "cx", "cy"))
                 if self.mode == "pinhole_known":
                     cx = torch.where(flipped, (W - 1) - cx, cx)

@@ -479,6 +479,28 @@ def _radial_fitted_to_a_cv2_fisheye(H, W, knots=12):
     return model, K, D
 
 
+def test_template_center_image_puts_the_dummy_principal_point_at_the_image_centre():
+    # the paper's dummy c = (W/2, H/2) is half a pixel right of and below the image's centre when
+    # pixel centres are at integers; model.template_center: image uses ((W-1)/2, (H-1)/2)
+    H, W = 32, 64
+    base = {"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial"}
+    paper, centred = NRSModel(base), NRSModel(dict(base, template_center="image"))
+    on_axis = torch.tensor([0.0, 0.0, 1.0]).view(1, 3, 1, 1)
+    for model, (cx, cy) in ((paper, (W / 2, H / 2)), (centred, ((W - 1) / 2, (H - 1) / 2))):
+        uv, ok = model.predict(torch.rand(1, 3, H, W))["template"].project(on_axis)
+        torch.testing.assert_close(uv[0, 0, 0], torch.tensor([cx, cy]))
+        assert (model.ray_radial.cx, model.ray_radial.cy) == (cx, cy)
+    q = centred.template
+    torch.testing.assert_close(q, flip_rays(q))  # a centred template is its own mirror image
+    assert not torch.allclose(paper.template, flip_rays(paper.template))
+    pinhole = NRSModel({"camera_mode": "pinhole_dummy", "height": H, "width": W, "template_center": "image"})
+    uv, _ = pinhole.predict(torch.rand(1, 3, H, W))["camera"].project(on_axis)
+    torch.testing.assert_close(uv[0, 0, 0], torch.tensor([(W - 1) / 2, (H - 1) / 2]))
+    with pytest.raises(ConfigError) as info:
+        NRSModel(dict(base, template_center="centre"))
+    assert "template_center" in _one_line(info.value)
+
+
 def test_analytic_radial_camera_projects_like_cv2_fisheye_and_starts_as_the_template():
     # model.ray_radial_projection: analytic -- the learned radial camera's closed-form projection, against
     # an independent one: cv2.fisheye.projectPoints of the Kannala-Brandt camera it was fitted to
