@@ -151,7 +151,7 @@ class RadialRays(nn.Module):
 
     def profile(self, rho: torch.Tensor, log_stretch: torch.Tensor | None = None, slope: bool = False):
         """theta(rho) = atan(rho) + delta(rho), delta piecewise linear on the knots (clamped), its knot
-        values delta_k = sum_{j<=k} atan_step_j (exp(w_j) - 1), delta_0 = 0. With ``slope`` also
+        values delta_k = sum_{j<k} atan_step_j (exp(w_j) - 1), delta_0 = 0. With ``slope`` also
         d theta / d rho (the segment's slope, 0 beyond rho_max, plus atan's)."""
         w_k = self.log_stretch if log_stretch is None else log_stretch
         K = w_k.numel() + 1
@@ -238,6 +238,9 @@ class RadialCamera(cameras.Camera):
     way parametric self-calibration learns a camera model end to end. ``lam`` (lambda_r) blends the
     camera in from the template in parameter space (every lambda gives a radial camera); items with
     ``flipped`` see the horizontally mirrored camera (the :func:`flip_rays` of the ray modes).
+    Measured (docs/learning_the_ray_surface.md, session 24): from the blend on, the fisheye camera
+    learns far slower than through eq. 10's wide ray kernel (15.6 against ~2-3 degrees at the end);
+    switched in at 50 % (``schedules.radial_analytic_from``) it trains faster, with no better depth.
     """
 
     model = "radial_learned"
