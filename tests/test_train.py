@@ -400,6 +400,41 @@ def test_grid_residual_is_one_surface_for_the_camera_and_follows_flips():
     assert "mlp" in _one_line(info.value)
 
 
+def _cv2_fisheye_rays(H, W):
+    """Unit rays (1,3,H,W) of a cv2.fisheye (Kannala-Brandt) camera with its own centre and pixel
+    aspect, every pixel within 90 deg of the axis; returns (rays, K, D)."""
+    K = np.array([[34.0, 0, 30.7], [0, 37.0, 16.2], [0, 0, 1]])
+    D = np.array([0.05, -0.01, 0.002, 0.0])
+    v, u = np.mgrid[0:H, 0:W]
+    uv = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
+    xy = cv2.fisheye.undistortPoints(uv[None], K, D, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15))[0]
+    truth = torch.nn.functional.normalize(torch.from_numpy(np.concatenate([xy, np.ones((len(uv), 1))], 1)), dim=1)
+    return truth.T.reshape(1, 3, H, W).float(), K, D
+
+
+def _fit_radial(model, truth, steps=400):
+    """The model's radial camera fitted to the rays ``truth`` (1,3,H,W); returns it."""
+    radial = model.ray_radial
+    opt = torch.optim.Adam(radial.parameters(), lr=0.02)
+    for _ in range(steps):
+        loss = (1 - (radial() * truth).sum(1)).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return radial
+
+
+def _perturbed_radial_float64():
+    """A float64 radial camera (5 knots) and its parameters moved off zero, as gradcheck inputs."""
+    radial = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 32, "ray_residual": "radial",
+                       "ray_radial_knots": 5}).ray_radial.double()
+    torch.manual_seed(0)
+    names = ("center", "log_aspect", "log_stretch")
+    args = tuple((getattr(radial, n).detach() + 0.1 * torch.randn_like(getattr(radial, n))).requires_grad_(True)
+                 for n in names)
+    return radial, names, args
+
+
 def test_radial_rays_start_at_the_template_and_can_be_a_cv2_fisheye():
     # the learned radial camera starts at the dummy template and can represent an independent
     # camera: rays of a cv2.fisheye (Kannala-Brandt) model with its own centre and pixel aspect
@@ -409,25 +444,13 @@ def test_radial_rays_start_at_the_template_and_can_be_a_cv2_fisheye():
     assert model.depth_net.ray_decoder is None and model.ray_grid is None and model.learns_rays
     images = torch.rand(2, 3, H, W)
     torch.testing.assert_close(model.predict(images)["rays"], model.template.expand(2, 3, H, W))
-    K = np.array([[34.0, 0, 30.7], [0, 37.0, 16.2], [0, 0, 1]])  # every pixel within 90 deg of the axis
-    D = np.array([0.05, -0.01, 0.002, 0.0])
-    v, u = np.mgrid[0:H, 0:W]
-    uv = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
-    xy = cv2.fisheye.undistortPoints(uv[None], K, D, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15))[0]
-    truth = torch.nn.functional.normalize(torch.from_numpy(np.concatenate([xy, np.ones((len(uv), 1))], 1)), dim=1)
-    truth = truth.T.reshape(1, 3, H, W).float()
+    truth, _, _ = _cv2_fisheye_rays(H, W)
 
     def angle(q):
         return torch.rad2deg(torch.atan2(torch.linalg.cross(q, truth, dim=1).norm(dim=1), (q * truth).sum(1)))
 
     assert angle(model.template).median() > 10  # the template is far from this camera
-    radial = model.ray_radial
-    opt = torch.optim.Adam(radial.parameters(), lr=0.02)
-    for _ in range(400):
-        loss = (1 - (radial() * truth).sum(1)).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    radial = _fit_radial(model, truth)
     err = angle(model.predict(images)["rays"][:1].detach())
     assert err.median() < 0.05 and err.max() < 0.2, (err.median(), err.max())
     torch.testing.assert_close(radial.center.detach(), torch.tensor([30.7 - W / 2, 16.2 - H / 2]), atol=0.02, rtol=0)
@@ -445,38 +468,12 @@ def test_radial_rays_start_at_the_template_and_can_be_a_cv2_fisheye():
 
 
 def test_radial_rays_gradients_match_finite_differences_in_float64():
-    radial = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 32, "ray_residual": "radial",
-                       "ray_radial_knots": 5}).ray_radial.double()
-    torch.manual_seed(0)
-    names = ("center", "log_aspect", "log_stretch")
-    args = tuple((getattr(radial, n).detach() + 0.1 * torch.randn_like(getattr(radial, n))).requires_grad_(True)
-                 for n in names)
+    radial, names, args = _perturbed_radial_float64()
 
     def rays(*params):
         return torch.func.functional_call(radial, dict(zip(names, params)), (torch.float64,))
 
     assert torch.autograd.gradcheck(rays, args)
-
-
-def _radial_fitted_to_a_cv2_fisheye(H, W, knots=12):
-    """A radial camera (``ray_radial_projection: analytic``) fitted to the rays of a cv2.fisheye model
-    with its own centre and pixel aspect; returns (model, K, D)."""
-    model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial",
-                      "ray_radial_knots": knots, "ray_radial_projection": "analytic"})
-    K = np.array([[34.0, 0, 30.7], [0, 37.0, 16.2], [0, 0, 1]])
-    D = np.array([0.05, -0.01, 0.002, 0.0])
-    v, u = np.mgrid[0:H, 0:W]
-    uv = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
-    xy = cv2.fisheye.undistortPoints(uv[None], K, D, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15))[0]
-    truth = torch.nn.functional.normalize(torch.from_numpy(np.concatenate([xy, np.ones((len(uv), 1))], 1)), dim=1)
-    truth = truth.T.reshape(1, 3, H, W).float()
-    opt = torch.optim.Adam(model.ray_radial.parameters(), lr=0.02)
-    for _ in range(400):
-        loss = (1 - (model.ray_radial() * truth).sum(1)).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    return model, K, D
 
 
 def test_template_center_image_puts_the_dummy_principal_point_at_the_image_centre():
@@ -508,7 +505,10 @@ def test_analytic_radial_camera_projects_like_cv2_fisheye_and_starts_as_the_temp
     from nrs_lite.model import RadialCamera
 
     H, W = 32, 64
-    model, K, D = _radial_fitted_to_a_cv2_fisheye(H, W)
+    model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial",
+                      "ray_radial_knots": 12, "ray_radial_projection": "analytic"})
+    truth, K, D = _cv2_fisheye_rays(H, W)
+    _fit_radial(model, truth)
     gen = torch.Generator().manual_seed(0)
     theta = torch.rand(4000, generator=gen, dtype=torch.float64) * math.radians(80)
     phi = torch.rand(4000, generator=gen, dtype=torch.float64) * 2 * math.pi
@@ -543,12 +543,7 @@ def test_analytic_radial_camera_projects_like_cv2_fisheye_and_starts_as_the_temp
 def test_analytic_radial_projection_gradients_match_finite_differences_in_float64():
     from nrs_lite.model import RadialCamera
 
-    radial = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 32, "ray_residual": "radial",
-                       "ray_radial_knots": 5}).ray_radial.double()
-    torch.manual_seed(0)
-    names = ("center", "log_aspect", "log_stretch")
-    args = tuple((getattr(radial, n).detach() + 0.1 * torch.randn_like(getattr(radial, n))).requires_grad_(True)
-                 for n in names)
+    radial, names, args = _perturbed_radial_float64()
     points = torch.randn(1, 3, 3, 4, dtype=torch.float64)
     points[:, :2] *= 0.4
     points[:, 2] = points[:, 2].abs() + 0.5  # within ~60 deg of the axis, which this profile reaches
