@@ -259,6 +259,13 @@ class RadialCamera(cameras.Camera):
         u, v, valid = self.radial.project(torch.where(self.flipped, -x, x), y, z, self.lam)
         return torch.where(self.flipped, (self.width - 1) - u, u), v, valid
 
+    def to(self, device=None, dtype=None) -> "RadialCamera":
+        """The same camera computing in ``dtype``; its parameters live in the model, so the device is the model's."""
+        if device is not None and torch.device(device) != self.device:
+            raise ValueError(f"RadialCamera.to: the camera's parameters are the model's, on {self.device}; "
+                             f"move the model to {device} instead")
+        return RadialCamera(self.radial, self.lam, self.flipped.view(-1), self.dtype if dtype is None else dtype)
+
     def to_meta(self) -> dict:
         return {"model": self.model}
 

@@ -538,6 +538,9 @@ def test_analytic_radial_camera_projects_like_cv2_fisheye_and_starts_as_the_temp
     Pf = P[:, :200].float().reshape(1, 3, 10, 20)
     torch.testing.assert_close(blended_out.project(Pf)[0], template.project(Pf)[0], atol=1e-3, rtol=1e-5)
     torch.testing.assert_close(blended_out.rays(), template.rays())
+    assert blended_out.to(dtype=torch.float64).rays().dtype == torch.float64
+    with pytest.raises(ValueError, match="move the model"):
+        blended_out.to("meta")
 
 
 def test_analytic_radial_projection_gradients_match_finite_differences_in_float64():
