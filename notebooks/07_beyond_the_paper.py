@@ -417,12 +417,7 @@ plt.show()
 from nrs_lite.model import RadialCamera, RadialRays  # noqa: E402  (introduced here)
 
 radial = RadialRays(W / 2, H / 2, W / 2, H / 2, H, W)  # starts as the dummy template
-opt = torch.optim.Adam(radial.parameters(), lr=0.02)
-for _ in range(150 if FAST else 400):
-    loss = (1 - (radial()[0] * true_rays[0]).sum(0))[circle[0, 0]].mean()
-    opt.zero_grad()
-    loss.backward()
-    opt.step()
+radial.fit(true_rays, circle, steps=150 if FAST else 400)
 radial_cam = RadialCamera(radial, 1.0, torch.tensor([False]))
 with torch.no_grad():
     fit = metrics.ray_angular_error(radial_cam.rays(), true_rays, circle)
@@ -439,7 +434,7 @@ with torch.no_grad():
             t0 = time.perf_counter()
             uv, ok = project()
             times.append(time.perf_counter() - t0)
-        ok = ok & warp.warp(circle.float(), uv)[0][:, 0].gt(1 - 1e-6)  # matches on the image circle
+        ok = ok & warp.on_mask(circle, uv)  # matches on the image circle
         sel = good & ok
         err = (uv - uv_true).norm(dim=-1)[sel]
         compared[name] = {"median_px": float(err.median()), "p95_px": float(torch.quantile(err, 0.95)),

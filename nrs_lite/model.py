@@ -36,7 +36,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from nrs_lite import cameras, losses, projection
+from nrs_lite import cameras, losses, projection, warp
 from nrs_lite.networks import DepthRayNet, PoseNet
 
 __all__ = ["CAMERA_MODES", "RAY_MODES", "ConfigError", "NRSModel", "RadialCamera", "RadialRays", "flip_rays", "flip_pose"]
@@ -51,16 +51,6 @@ _ANALYTIC = ("pinhole", "kannala_brandt", "unified")
 
 class ConfigError(ValueError):
     """A configuration that cannot run; the message is one line saying what is wrong."""
-
-
-def _on_mask(mask: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """(B,H,W) bool: matches ``uv`` (B,H,W,2) whose bilinear footprint lies on ``mask`` (B or 1,1,H,W)
-    pixels only, the mask sampled as the loss samples the context (:func:`nrs_lite.warp.warp`)."""
-    from nrs_lite import warp
-
-    m = mask.to(uv.dtype).expand(uv.shape[0], 1, *mask.shape[-2:])
-    footprint, inside = warp.warp(m, uv.detach())
-    return inside[:, 0] & (footprint[:, 0] > 1 - 1e-6)
 
 
 def flip_rays(rays: torch.Tensor) -> torch.Tensor:
@@ -226,6 +216,18 @@ class RadialRays(nn.Module):
     def forward(self, dtype=torch.float32) -> torch.Tensor:
         g = self.grid.to(dtype)
         return torch.stack(self.lift(g[..., 0], g[..., 1]))[None]
+
+    def fit(self, rays: torch.Tensor, mask: torch.Tensor | None = None, steps: int = 400, lr: float = 0.02) -> "RadialRays":
+        """Fit this camera to a ray field (1,3,H,W) (mean 1 - cos of the angle over ``mask`` (H,W) or
+        every pixel; Adam), e.g. to see how close the family comes to a true camera; returns self."""
+        keep = torch.ones(rays.shape[-2:], dtype=torch.bool, device=rays.device) if mask is None else mask.reshape(rays.shape[-2:])
+        opt = torch.optim.Adam(self.parameters(), lr=lr)
+        for _ in range(steps):
+            loss = (1 - (self() * rays).sum(1))[0][keep].mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return self
 
 
 class RadialCamera(cameras.Camera):
@@ -582,7 +584,7 @@ class NRSModel(nn.Module):
             # closed form; a learned camera has no domain edge of its own (a fisheye's image circle, a
             # mirror's ring): with ray_mask a match is valid only where its bilinear footprint is on the mask
             uv, valid = cam.project(points)
-            return (uv, valid) if ray_mask is None else (uv, valid & _on_mask(ray_mask, uv))
+            return (uv, valid) if ray_mask is None else (uv, valid & warp.on_mask(ray_mask, uv))
         if not isinstance(cam, cameras.RaySurface):
             return cam.project(points)
         # schedules.mask_match_from: a candidate mask becomes a match mask from that fraction of training on
@@ -592,7 +594,7 @@ class NRSModel(nn.Module):
                                                center=center if sched["window"] is not None else None,
                                                ray_mask=_candidates(cam, None if after else ray_mask), return_valid=True,
                                                coarse=bool(sched.get("coarse", False)))
-        return uv, (valid & _on_mask(ray_mask, uv)) if after else valid
+        return uv, (valid & warp.on_mask(ray_mask, uv)) if after else valid
 
     def forward(self, target: torch.Tensor, contexts: torch.Tensor, sched: dict,
                 net_input: torch.Tensor | None = None, net_contexts: torch.Tensor | None = None,
@@ -623,7 +625,7 @@ class NRSModel(nn.Module):
         and for plotting ``pred`` (the target's :meth:`predict` dict), ``synth`` (list of
         synthesized targets at scale 0), ``mask`` (pixels used at scale 0).
         """
-        from nrs_lite import poses, warp
+        from nrs_lite import poses
 
         net_input = target if net_input is None else net_input
         net_contexts = contexts if net_contexts is None else net_contexts

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["LinearRamp", "WindowSchedule", "CoarseSchedule", "TrainingSchedules", "COARSE_PITCH_RATIO"]
+__all__ = ["LinearRamp", "WindowSchedule", "CoarseSchedule", "TrainingSchedules", "COARSE_PITCH_RATIO", "SWITCHES"]
 
 #: angular pitch of the half-resolution ray surface (coarse association) over the full-resolution one
 COARSE_PITCH_RATIO = 2.0
@@ -106,6 +106,10 @@ class CoarseSchedule:
         return step < self.until_fraction * self.total_steps
 
 
+#: switches that turn on at a fraction of training: ``schedules.<name>_from`` -> ``at()[name]``
+SWITCHES = ("surface_centers", "mask_match", "radial_analytic")
+
+
 class TrainingSchedules:
     """All per-step schedules of one run; ``at(step)`` returns their values as a dict.
 
@@ -154,8 +158,8 @@ class TrainingSchedules:
         # switches that turn on at a fraction of training (step, or None when never); the config keeps
         # only the ones that are set, so checkpoints of runs without them still load
         self._switch_steps = {}
-        for name, fraction in (("surface_centers", surface_centers_from), ("mask_match", mask_match_from),
-                               ("radial_analytic", radial_analytic_from)):
+        fractions = (surface_centers_from, mask_match_from, radial_analytic_from)
+        for name, fraction in zip(SWITCHES, fractions):
             if fraction is not None:
                 self.config[f"{name}_from"] = _check_fraction(f"{name}_from", fraction)
                 self._switch_steps[name] = self.config[f"{name}_from"] * self.total_steps
@@ -199,7 +203,7 @@ class TrainingSchedules:
                 "window": self.window(s), "coarse": coarse, "ray_temperature": ray_temperature,
                 "pitch_unit": self._pitch_unit,
                 **{name: name in self._switch_steps and s >= self._switch_steps[name]
-                   for name in ("surface_centers", "mask_match", "radial_analytic")}}
+                   for name in SWITCHES}}
 
     def advance(self) -> None:
         """Move to the next optimisation step."""

@@ -35,7 +35,7 @@ import torch
 import yaml
 
 from nrs_lite.model import CAMERA_MODES, RAY_MODES, ConfigError, NRSModel, flip_pose, flip_rays
-from nrs_lite.schedules import PITCH_OF, TrainingSchedules, ray_kernel_ramp
+from nrs_lite.schedules import PITCH_OF, SWITCHES, TrainingSchedules, ray_kernel_ramp
 
 __all__ = ["ConfigError", "TrainingCollapsed", "load_config", "Trainer", "load_checkpoint", "flip_batch", "main",
            "DEFAULT_CONFIG"]
@@ -152,10 +152,8 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
     factor = tr.get("lr_decay_factor")
     factor = 0.1 if factor is None else factor
-    for where, value in (("train.lr_decay_at", tr.get("lr_decay_at")), ("train.ray_lr_decay_at", tr.get("ray_lr_decay_at")),
-                         ("schedules.surface_centers_from", cfg["schedules"].get("surface_centers_from")),
-                         ("schedules.mask_match_from", cfg["schedules"].get("mask_match_from")),
-                         ("schedules.radial_analytic_from", cfg["schedules"].get("radial_analytic_from"))):
+    switches = [(f"schedules.{n}_from", cfg["schedules"].get(f"{n}_from")) for n in SWITCHES]
+    for where, value in [("train.lr_decay_at", tr.get("lr_decay_at")), ("train.ray_lr_decay_at", tr.get("ray_lr_decay_at"))] + switches:
         if value is not None and (isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value <= 1)):
             raise ConfigError(f"{where}: expected null or a fraction of training in [0, 1], got {value!r}")
     start = tr.get("automask_from")
@@ -401,9 +399,7 @@ class Trainer:
         self.schedules = TrainingSchedules(int(tr["steps"]), s["lambda_r"], s["temperature"], s["window"],
                                            s["coarse_until"], pitch=pitch if pitch else 1e-2,
                                            ray_temperature_pitches=s.get("ray_temperature_pitches"),
-                                           surface_centers_from=s.get("surface_centers_from"),
-                                           mask_match_from=s.get("mask_match_from"),
-                                           radial_analytic_from=s.get("radial_analytic_from"))
+                                           **{f"{n}_from": s.get(f"{n}_from") for n in SWITCHES})
         self._softmax = pitch is not None  # the softmax projection (and its temperature) is used
         self.sampler = torch.utils.data.DistributedSampler(
             self.dataset, num_replicas=self.world_size, rank=self.rank, shuffle=True, seed=int(self.cfg["seed"]))

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from nrs_lite import poses
 from nrs_lite.cameras import PIXEL_SLACK, Camera, check_map
 
-__all__ = ["normalize_uv", "inside_image", "warp", "reproject", "synthesize"]
+__all__ = ["normalize_uv", "inside_image", "warp", "on_mask", "reproject", "synthesize"]
 
 PADDING = ("zeros", "border", "reflection")
 
@@ -79,6 +79,15 @@ def warp(image: torch.Tensor, uv: torch.Tensor, valid: torch.Tensor | None = Non
     grid = normalize_uv(uv, H, W)
     synth = F.grid_sample(image, grid, mode=mode, padding_mode=padding, align_corners=True)
     return synth, mask.unsqueeze(1)
+
+
+def on_mask(mask: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """(B,H',W') bool: matches ``uv`` (B,H',W',2) inside the image whose bilinear footprint lies on
+    ``mask`` (B or 1,1,H,W) pixels only (a fisheye's image circle, a mirror's ring), the mask sampled
+    as :func:`warp` samples the image."""
+    m = mask.to(uv.dtype).expand(uv.shape[0], 1, *mask.shape[-2:])
+    footprint, inside = warp(m, uv.detach())
+    return inside[:, 0] & (footprint[:, 0] > 1 - 1e-6)
 
 
 def reproject(depth: torch.Tensor, rays_tgt: torch.Tensor, T_ctx_from_tgt: torch.Tensor, ctx_camera: Camera,

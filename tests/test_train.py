@@ -412,18 +412,6 @@ def _cv2_fisheye_rays(H, W):
     return truth.T.reshape(1, 3, H, W).float(), K, D
 
 
-def _fit_radial(model, truth, steps=400):
-    """The model's radial camera fitted to the rays ``truth`` (1,3,H,W); returns it."""
-    radial = model.ray_radial
-    opt = torch.optim.Adam(radial.parameters(), lr=0.02)
-    for _ in range(steps):
-        loss = (1 - (radial() * truth).sum(1)).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    return radial
-
-
 def _perturbed_radial_float64():
     """A float64 radial camera (5 knots) and its parameters moved off zero, as gradcheck inputs."""
     radial = NRSModel({"camera_mode": "nrs_dummy", "height": 32, "width": 32, "ray_residual": "radial",
@@ -450,7 +438,7 @@ def test_radial_rays_start_at_the_template_and_can_be_a_cv2_fisheye():
         return torch.rad2deg(torch.atan2(torch.linalg.cross(q, truth, dim=1).norm(dim=1), (q * truth).sum(1)))
 
     assert angle(model.template).median() > 10  # the template is far from this camera
-    radial = _fit_radial(model, truth)
+    radial = model.ray_radial.fit(truth)
     err = angle(model.predict(images)["rays"][:1].detach())
     assert err.median() < 0.05 and err.max() < 0.2, (err.median(), err.max())
     torch.testing.assert_close(radial.center.detach(), torch.tensor([30.7 - W / 2, 16.2 - H / 2]), atol=0.02, rtol=0)
@@ -508,7 +496,7 @@ def test_analytic_radial_camera_projects_like_cv2_fisheye_and_starts_as_the_temp
     model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial",
                       "ray_radial_knots": 12, "ray_radial_projection": "analytic"})
     truth, K, D = _cv2_fisheye_rays(H, W)
-    _fit_radial(model, truth)
+    model.ray_radial.fit(truth)
     gen = torch.Generator().manual_seed(0)
     theta = torch.rand(4000, generator=gen, dtype=torch.float64) * math.radians(80)
     phi = torch.rand(4000, generator=gen, dtype=torch.float64) * 2 * math.pi
