@@ -423,6 +423,8 @@ def plan_table(
 ) -> Plan:
     """The table spec, its selected rows and each row's full training config (nothing is run);
     ``seeds``: training seeds per row (the table shows their mean and standard deviation)."""
+    from nrs_lite import train
+
     if int(seeds) < 1:
         raise ReproduceError(f"--seeds: expected a number of training seeds >= 1, got {seeds}")
     results, data_dir = Path(results).resolve(), Path(data_dir).resolve()  # absolute paths in the json
@@ -443,8 +445,14 @@ def plan_table(
         raise ReproduceError(f"--rows: expected ids among {known}, got {list(rows)}")
     configs = {r["id"]: row_config(table, r, fast, data, overrides or [], results, data_dir) for r in selected}
     # the other rows (of the same data): not trained, but written into the table when already finished
-    others = {r["id"]: row_config(table, r, fast, data, overrides or [], results, data_dir)
-              for r in table["rows"] if r["id"] not in configs and (data != "real" or r["id"] in (table.get("real") or {}))}
+    others = {}
+    for r in table["rows"]:
+        if r["id"] in configs or (data == "real" and r["id"] not in (table.get("real") or {})):
+            continue
+        try:
+            others[r["id"]] = row_config(table, r, fast, data, overrides or [], results, data_dir)
+        except train.ConfigError:  # an override of a key only the selected rows have (a schedule dict of
+            continue               # theirs): no run of this row can have that config, so none is shown
     return Plan(table, selected, configs, fast, data, results, int(seeds), others)
 
 

@@ -226,6 +226,23 @@ def test_finished_rows_survive_a_moved_checkout_and_the_old_hash(tmp_path, capsy
     assert "config changed" in capsys.readouterr().err
 
 
+def test_an_override_only_the_selected_row_can_take_leaves_the_other_rows_out(tmp_path):
+    # the radial row's ray kernel is a schedule dict; the other rows have none (null), so a dotted
+    # override of its sub-key is theirs to refuse: they leave the table, the radial row trains
+    over = ["schedules.ray_temperature_pitches.begin_fraction=0.15"]
+    plan = reproduce.plan_table("fisheye", overrides=over, results=tmp_path / "r", data_dir=tmp_path / "d",
+                                rows=["nrs_radial"])
+    assert plan.configs["nrs_radial"]["schedules"]["ray_temperature_pitches"]["begin_fraction"] == 0.15
+    assert plan.others == {}
+    # the selected rows still refuse a key they do not have, with its name
+    with pytest.raises(train.ConfigError, match="ray_temperature_pitches"):
+        reproduce.plan_table("fisheye", overrides=over, results=tmp_path / "r", data_dir=tmp_path / "d",
+                             rows=["nrs_radial", "oracle"])
+    # without the override every other row is there
+    plan = reproduce.plan_table("fisheye", results=tmp_path / "r", data_dir=tmp_path / "d", rows=["nrs_radial"])
+    assert sorted(plan.others) == ["nrs_dummy", "oracle", "pinhole_dummy"]
+
+
 def test_pinhole_rows_ignore_the_ray_surface_settings():
     cfg = train.load_config(None, {"model.camera_mode": "pinhole_dummy"}, fast=False)
     key = reproduce._hash_config(cfg)
