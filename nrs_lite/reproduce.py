@@ -54,7 +54,7 @@ import numpy as np
 import yaml
 
 from nrs_lite import evaluate as evaluation
-from nrs_lite import metrics
+from nrs_lite import metrics, train
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = ROOT / "configs" / "tables"
@@ -174,8 +174,6 @@ def _hash_config(cfg: dict, legacy: bool = False) -> str:
 
 def row_config(table: dict, row: dict, fast: bool, data: str, overrides, results: Path, data_dir: Path) -> dict:
     """The merged training config of one row, with ``out`` and ``data.root`` set for this run."""
-    from nrs_lite import train
-
     if data == "real":
         real = table.get("real") or {}
         if row["id"] not in real:
@@ -248,8 +246,6 @@ def finished_run(cfg: dict) -> dict | None:
 
 def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
     """Train (or resume) and evaluate one row; skip it when its metrics are already there."""
-    from nrs_lite import train
-
     run_dir = Path(cfg["out"])
     tag = row.get("tag", row["id"])  # "nrs_dummy", or "nrs_dummy seed 1" for a row's later seeds
     row_dir = run_dir.parent
@@ -423,8 +419,6 @@ def plan_table(
 ) -> Plan:
     """The table spec, its selected rows and each row's full training config (nothing is run);
     ``seeds``: training seeds per row (the table shows their mean and standard deviation)."""
-    from nrs_lite import train
-
     if int(seeds) < 1:
         raise ReproduceError(f"--seeds: expected a number of training seeds >= 1, got {seeds}")
     results, data_dir = Path(results).resolve(), Path(data_dir).resolve()  # absolute paths in the json
