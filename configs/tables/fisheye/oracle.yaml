@@ -16,6 +16,6 @@ data:
 model:
   camera_mode: oracle
 train:
-  steps: 1000
+  steps: 2000
   checkpoint_every: 100
   progress: true
