@@ -4,7 +4,7 @@
 [--data synthetic|real] [--rows id ...] [--jobs N] [--seeds N] [key=value ...]``
 
 Each table is ``configs/tables/<table>.yaml`` (title, the paper's numbers per row, the metrics to
-show, the ``--fast`` overrides) plus one plain training config per row,
+show, the ``--fast`` overrides of every row, and a row's own ones) plus one plain training config per row,
 ``configs/tables/<table>/<row>.yaml``. For every row: generate the synthetic data on demand
 (:func:`nrs_lite.synth.write_sequence`, through the trainer's ``data.synthetic``), train
 (:class:`nrs_lite.train.Trainer`), evaluate the held-out drive (:func:`nrs_lite.evaluate.evaluate`).
@@ -116,6 +116,8 @@ def load_table(table: str, config_dir=CONFIG_DIR) -> dict:
     for row in rows:
         if not isinstance(row, dict) or "id" not in row:
             raise ReproduceError(f"{path}: expected rows with an 'id', got {row!r}")
+        if not isinstance(row.get("fast") or {}, dict):
+            raise ReproduceError(f"{path}: expected row {row['id']}'s 'fast' to map dotted keys to values, got {row['fast']!r}")
         row.setdefault("label", row["id"])
         row.setdefault("paper", None)
         row["config"] = config_dir / table / f"{row['id']}.yaml"
@@ -189,8 +191,9 @@ def row_config(table: dict, row: dict, fast: bool, data: str, overrides, results
         if not source.is_file():
             raise ReproduceError(f"table {table['name']}: expected the row config {source}, got nothing there")
     pairs = []
-    if fast:  # (real data has no data.synthetic to shrink)
-        pairs += [(k, v) for k, v in (table.get("fast") or {}).items() if data != "real" or not k.startswith("data.")]
+    if fast:  # the table's, then the row's own (real data has no data.synthetic to shrink)
+        for section in (table.get("fast"), row.get("fast")):
+            pairs += [(k, v) for k, v in (section or {}).items() if data != "real" or not k.startswith("data.")]
     pairs += train.parse_overrides(overrides) if not isinstance(overrides, dict) else list(overrides.items())
     cfg = train.load_config(source, dict(pairs), fast=False)
     suffix = ("-fast" if fast else "") + ("-real" if data == "real" else "")

@@ -243,6 +243,28 @@ def test_an_override_only_the_selected_row_can_take_leaves_the_other_rows_out(tm
     assert sorted(plan.others) == ["nrs_dummy", "oracle", "pinhole_dummy"]
 
 
+def test_a_rows_own_fast_overrides_apply_to_it_alone_and_only_under_fast(tmp_path):
+    # the fisheye radial row keeps its schedules at fixed steps in the full profile (fractions of
+    # 2000 steps) and at the 1000-step recipe's fractions in the 400 fast steps
+    spec = reproduce.load_table("fisheye")
+    rows = {r["id"]: r for r in spec["rows"]}
+
+    def lam(row, fast, over=()):
+        cfg = reproduce.row_config(spec, rows[row], fast, "synthetic", list(over), tmp_path / "r", tmp_path / "d")
+        return cfg["schedules"]["lambda_r"]["begin_fraction"], cfg["train"]["steps"]
+
+    full, fast = lam("nrs_radial", False), lam("nrs_radial", True)
+    assert full[0] * full[1] == fast[0] * 1000 == 250  # step 250 of 2000; 100 of 400 (the 1000-step fraction)
+    assert fast[1] == spec["fast"]["train.steps"]
+    assert lam("nrs_dummy", True)[0] == lam("nrs_dummy", False)[0] == 0.0  # the other rows keep theirs
+    assert lam("nrs_radial", True, ["schedules.lambda_r.begin_fraction=0.2"])[0] == 0.2  # the command line wins
+    bad = tmp_path / "tables"
+    (bad / "fisheye").mkdir(parents=True)
+    (bad / "fisheye.yaml").write_text("title: t\ncolumns: [abs_rel]\nrows:\n  - id: oracle\n    fast: 3\n")
+    with pytest.raises(reproduce.ReproduceError, match="oracle's 'fast'"):
+        reproduce.load_table("fisheye", config_dir=bad)
+
+
 def test_pinhole_rows_ignore_the_ray_surface_settings():
     cfg = train.load_config(None, {"model.camera_mode": "pinhole_dummy"}, fast=False)
     key = reproduce._hash_config(cfg)

@@ -17,6 +17,13 @@ rows:                  # in table order; paper: the paper's numbers for that row
     label: "NRS, learned radial camera (experimental)"
     paper: {"abs_rel": 0.225, "sq_rel": 1.165, "rmse": 4.848, "a1": 0.593}
     paper_row: "Table 2, NRS-ResNet (the paper's free ray surface; this row learns a radial one)"
+    fast:              # this row's own --fast overrides, after the table's: its 2000-step config keeps the blend
+                       # and ray kernel at the 1000-step recipe's steps (250-300, 300-500); the 400 fast steps keep
+                       # them at that recipe's fractions (steps 100-120, 120-200)
+      schedules.lambda_r.begin_fraction: 0.25
+      schedules.lambda_r.end_fraction: 0.3
+      schedules.ray_temperature_pitches.begin_fraction: 0.3
+      schedules.ray_temperature_pitches.end_fraction: 0.5
   - id: oracle
     label: "Oracle (true fisheye camera)"
     paper: null
