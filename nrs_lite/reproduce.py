@@ -42,6 +42,7 @@ import copy
 import hashlib
 import json
 import os
+import platform
 import shutil
 import signal
 import sys
@@ -51,8 +52,10 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+import torch
 import yaml
 
+import nrs_lite
 from nrs_lite import evaluate as evaluation
 from nrs_lite import metrics, train
 
@@ -315,10 +318,17 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
             "final_loss": float(np.mean(losses[-10:])) if losses else None,
             "config_hash": key,
             "config": cfg,
+            "software": software_versions(),
         }
     )
     evaluation.write_json(row_dir / "metrics.json", result)
     return result
+
+
+def software_versions() -> dict:
+    """The versions a row's numbers depend on: one seed trains bit for bit the same only with the same
+    torch (and machine); on another torch the run goes another way, by as much as another seed."""
+    return {"torch": torch.__version__, "python": platform.python_version(), "nrs_lite": nrs_lite.__version__}
 
 
 def flatten(result: dict) -> dict:
@@ -486,6 +496,8 @@ def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this
                 "wall_s": float(sum(x["wall_s"] for x in runs)),
                 "paper": r.get("paper"),
                 "paper_row": r.get("paper_row"),
+                # the process that evaluated each seed (and trained it, unless it found the training finished)
+                "torch": sorted({(x.get("software") or {}).get("torch", "unrecorded") for x in runs}),
             }
         )
         entry["no_depth_seeds"] = no_depth_seeds(runs)
@@ -694,6 +706,8 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         f"(batch {rows[0].get('batch_size', '') if rows else ''}); wall time: {summary['wall_s'] / 60:.1f} min "
         "(training + evaluation, all rows)",
         f"- paper: {summary.get('paper_source')}",
+        f"- software: torch {', '.join(sorted({v for r in rows for v in r.get('torch') or ['unrecorded']}))} "
+        "(one seed repeats bit for bit only on the same torch and machine)",
         f"- depth: per-image median scaling, up to 80 m, evaluated as `{kind}`"
         + (" (range along the ray)" if kind == "range" else "")
         + "; `const. Abs Rel` is a median-scaled constant-depth prediction on the same pixels",

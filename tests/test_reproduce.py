@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from nrs_lite import reproduce, train
 
@@ -95,8 +96,10 @@ def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monke
     assert table["config"]["data"]["synthetic"]["size"] == [32, 64]
     row = json.loads((results / "fisheye" / "pinhole_dummy" / "metrics.json").read_text())
     assert row["steps"] == 2 and row["depth"]["kind"] == "range"
+    assert row["software"]["torch"] == torch.__version__ and table["rows"][0]["torch"] == [torch.__version__]
     md = (results / "fisheye.md").read_text()
     assert reproduce.LABEL in md and "paper: Table 2, Pinhole" in md and "32x64" in md
+    assert f"software: torch {torch.__version__} " in md
 
     # second call: nothing to do
     assert reproduce.main(common + TINY) == 0
