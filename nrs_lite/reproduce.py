@@ -13,7 +13,7 @@ Then write::
     results/<table>.json   {"rows": [{"row": label, "id", "camera_mode", metric: value, ...,
                                       "paper": {metric: value} | null}], "config": {...}, "wall_s": ...}
     results/<table>.md     the table, ours beside the paper's numbers, with data size, resolution,
-                           steps and wall time, labelled "CPU-scale synthetic reproduction"
+                           steps, wall time and torch version, labelled "CPU-scale synthetic reproduction"
     results/<table>_rays.png, _depth.png, _trajectory.png   learned vs true rays, depth maps,
                            trajectories (the catadioptric one is the paper's OmniCam plot)
 
