@@ -39,6 +39,66 @@ def test_photometric_loss_is_lowest_at_the_true_depth(drive):
     assert table[1.0][2] > table[0.5][2] and table[1.0][2] > table[2.0][2]  # and wins the auto-mask more often
 
 
+class _Truth:
+    """A stand-in for a trained model that predicts the rendered truth: the data's camera, its range
+    times ``scale`` and its poses (looked up by the target image)."""
+
+    def __init__(self, dataset, scale=1.0):
+        from nrs_lite import cameras
+
+        seq = dataset.sequences[dataset.items[0][0]]
+        self.camera = cameras.from_meta(seq.meta["camera"], *seq.size)
+        self.items = {dataset[i]["image"].numpy().tobytes(): dataset[i] for i in range(len(dataset))}
+        self.scale = scale
+
+    def _item(self, image):
+        return self.items[image[0].numpy().tobytes()]
+
+    def predict(self, image, radial_analytic=False):
+        return {"camera": self.camera, "depth": self._item(image)["depth"][None] * self.scale}
+
+    def pose(self, target, context, offset):
+        item = self._item(target)
+        ctx = [c for c in range(item["context"].shape[0]) if item["context"][c].equal(context[0])]
+        return item["T_ctx_from_tgt"][ctx[0]][None]
+
+
+def test_a_model_that_predicts_the_truth_gives_the_truths_table(drive):
+    basin = _module("depth_basin")
+    dataset = SequenceDataset(drive.parent, sequences=["train"], context=(-1, 1))
+    region = basin.region_mask(64, 96, (0.5, 1.0), (0.0, 1.0))
+    factors = (0.5, 1.0, 2.0)
+    truth = basin.basin(dataset, region, factors=factors, every=2)
+    assert basin.basin(dataset, region, factors=factors, every=2, model=_Truth(dataset)) == truth
+    assert basin.basin(dataset, region, factors=factors, every=2, model=_Truth(dataset), own=True) == truth
+
+
+def test_own_depth_twice_too_far_has_its_minimum_at_one_half(drive):
+    # --own scales the model's depth: a model whose depth is twice the truth's is best at k = 0.5
+    basin = _module("depth_basin")
+    dataset = SequenceDataset(drive.parent, sequences=["train"], context=(-1, 1))
+    region = basin.region_mask(64, 96, (0.0, 1.0), (0.0, 1.0))
+    table, _ = basin.basin(dataset, region, factors=(0.25, 0.5, 1.0), every=2, model=_Truth(dataset, 2.0), own=True)
+    errors = {k: v[0] for k, v in table.items()}
+    assert errors[0.5] < 0.7 * min(errors[0.25], errors[1.0]), errors
+
+
+def test_a_per_pixel_ray_surface_is_a_one_line_error(drive):
+    from nrs_lite import cameras
+
+    basin = _module("depth_basin")
+    dataset = SequenceDataset(drive.parent, sequences=["train"], context=(-1, 1))
+    model = _Truth(dataset)
+    model.camera = cameras.RaySurface(model.camera.rays())
+    with pytest.raises(ValueError, match="closed form"):
+        basin.basin(dataset, basin.region_mask(64, 96, (0.0, 1.0), (0.0, 1.0)), factors=(1.0,), model=model)
+
+
+def test_own_without_a_checkpoint_is_refused(drive):
+    with pytest.raises(SystemExit):
+        _module("depth_basin").main(["--data", str(drive), "--own"])
+
+
 def test_region_outside_the_image_is_a_one_line_error():
     basin = _module("depth_basin")
     with pytest.raises(ValueError, match="--region: expected fractions"):
