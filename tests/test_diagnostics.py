@@ -73,6 +73,28 @@ def test_a_model_that_predicts_the_truth_gives_the_truths_table(drive):
     assert basin.basin(dataset, region, factors=factors, every=2, model=_Truth(dataset), own=True) == truth
 
 
+def test_an_oracle_checkpoint_gives_the_truths_table_and_main_runs_own(drive, tmp_path, capsys):
+    # a real NRSModel (oracle mode: the data's own camera) through load_checkpoint: its camera is the
+    # true one, so --checkpoint alone changes nothing; --own (an untrained depth and pose) still runs
+    import torch
+
+    from nrs_lite.model import NRSModel
+    from nrs_lite.train import load_config
+
+    basin = _module("depth_basin")
+    dataset = SequenceDataset(drive.parent, sequences=["train"], context=(-1, 1))
+    cfg = load_config(ROOT / "configs" / "fisheye_oracle.yaml")
+    cfg["model"].update(height=64, width=96, camera=dataset.sequences["train"].meta["camera"])
+    torch.save({"config": cfg, "model": NRSModel(cfg["model"]).state_dict()}, tmp_path / "checkpoint.pt")
+    model = basin.load_checkpoint(tmp_path / "checkpoint.pt")[0]
+    region = basin.region_mask(64, 96, (0.5, 1.0), (0.0, 1.0))
+    truth = basin.basin(dataset, region, factors=(0.5, 1.0), every=2)
+    assert basin.basin(dataset, region, factors=(0.5, 1.0), every=2, model=model) == truth
+    argv = ["--data", str(drive), "--every", "2", "--factors", "1", "4", "--checkpoint", str(tmp_path / "checkpoint.pt")]
+    assert basin.main(argv + ["--own"]) == 0
+    assert len(capsys.readouterr().out.strip().splitlines()) == 4
+
+
 def test_own_depth_twice_too_far_has_its_minimum_at_one_half(drive):
     # --own scales the model's depth: a model whose depth is twice the truth's is best at k = 0.5
     basin = _module("depth_basin")
