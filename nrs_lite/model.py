@@ -600,7 +600,7 @@ class NRSModel(nn.Module):
                 net_input: torch.Tensor | None = None, net_contexts: torch.Tensor | None = None,
                 target_mask: torch.Tensor | None = None, flipped: torch.Tensor | None = None,
                 alpha: float = 0.85, smooth_weight: float = 1e-3, automask: bool = True,
-                context_offsets=None) -> dict:
+                context_offsets=None, true_rotation: torch.Tensor | None = None) -> dict:
         """Self-supervised loss of one batch (eq. 4), averaged over scales.
 
         Args:
@@ -613,6 +613,9 @@ class NRSModel(nn.Module):
             flipped: (B,) bool, which items were flipped horizontally.
             context_offsets: each context's frame offset from the target (the data's ``context``);
                 used by ``pose_order: temporal``; None = every context counts as later (+1).
+            true_rotation: (B,C,3,3) or None. A diagnostic (``train.true_rotation``): each context's
+                rotation taken from the truth, the translation still PoseNet's; what the loss reaches
+                when the pose network's rotation is right.
 
         With ``sched["ray_temperature"]`` set (``schedules.ray_temperature_pitches``) and a learned
         ray surface, the loss has two projections: depth and pose see the rays detached at
@@ -644,6 +647,11 @@ class NRSModel(nn.Module):
         if len(offsets) != C:
             raise ValueError(f"context_offsets: expected one offset per context ({C}), got {offsets}")
         Ts = [self.pose(net_input, net_contexts[:, c], offsets[c]) for c in range(C)]
+        if true_rotation is not None:
+            if tuple(true_rotation.shape) != (B, C, 3, 3):
+                raise ValueError(f"true_rotation: expected (B, C, 3, 3) = {(B, C, 3, 3)}, got {tuple(true_rotation.shape)}")
+            Ts = [torch.cat([torch.cat([true_rotation[:, c].to(T), T[:, :3, 3:]], 2), T[:, 3:]], 1)
+                  for c, T in enumerate(Ts)]
         # decoupled ray gradient (schedules.ray_temperature_pitches): depth and pose learn through a
         # projection onto the detached rays at the schedule's temperature; the rays learn through a
         # second projection of the detached points at the wider ray temperature

@@ -1199,3 +1199,35 @@ def test_oracle_projection_softmax_puts_the_true_rays_through_the_soft_projectio
     with pytest.raises(ValueError, match=r"model.oracle_projection softmax: expected the data's true rays \(rays.npy\), got none"):
         NRSModel({**cfg, "oracle_projection": "softmax"})
     assert load_config(None, fast=False)["model"]["oracle_projection"] is None
+
+
+def test_true_rotation_replaces_posenets_rotation_and_keeps_its_translation(data, tmp_path):
+    # train.true_rotation (a diagnostic): the loss warps with each context's true rotation and
+    # PoseNet's translation, which still learns
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    torch.manual_seed(0)
+    target, contexts = torch.rand(2, 3, 32, 64), torch.rand(2, 2, 3, 32, 64)
+    sched = {"lambda_r": 1.0, "temperature": None, "window": None}
+    model = NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "pose_order": "temporal"}).eval()
+    R = axis_angle_to_rotation_matrix(0.05 * torch.randn(4, 3)).view(2, 2, 3, 3)
+    out = model(target, contexts, sched, context_offsets=(-1, 1), true_rotation=R)
+    for c, offset in enumerate((-1, 1)):
+        T, own = out["T_ctx_from_tgt"][c], model.pose(target, contexts[:, c], offset)
+        assert torch.allclose(T[:, :3, :3], R[:, c]) and not torch.allclose(own[:, :3, :3], R[:, c])
+        assert torch.equal(T[:, :3, 3], own[:, :3, 3])
+        assert torch.equal(T[:, 3], torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(2, 4))
+    out["loss"].backward()
+    assert model.pose_net.pred.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match=r"true_rotation: expected \(B, C, 3, 3\) = \(2, 2, 3, 3\), got \(2, 3, 3\)"):
+        model(target, contexts, sched, true_rotation=R[:, 0])
+    # through the trainer: the batch's true rotations (no flip, so the batch is the loader's)
+    tr = Trainer(tiny(data, tmp_path / "rot", **{"train.true_rotation": True, "augment.flip": 0.0}))
+    batch = next(iter(tr._loader()))
+    truth = batch["T_ctx_from_tgt"].clone()
+    _, out = tr.train_step(batch)
+    for c in range(truth.shape[1]):
+        assert torch.allclose(out["T_ctx_from_tgt"][c][:, :3, :3], truth[:, c, :3, :3])
+    del batch["T_ctx_from_tgt"]
+    with pytest.raises(ValueError, match=r"train.true_rotation: expected true poses in the training data \(poses.txt\), got none"):
+        tr.train_step(batch)
