@@ -103,8 +103,8 @@ train:
                          # counts, so the random initial motion cannot select the pixels that confirm it
   true_rotation: null    # true: a diagnostic, not a method: each context's rotation from the true poses (poses.txt),
                          # the translation still PoseNet's; what depth and camera reach when the rotation is right
-                         # (null = off, PoseNet's own rotation; null keeps finished rows' config hashes)
-                         # (docs/learning_the_ray_surface.md, "The true rotation in training")
+                         # (null = off, PoseNet's own rotation, and finished rows keep their config hashes;
+                         # docs/learning_the_ray_surface.md, "The true rotation in training")
   checkpoint_every: 200  # steps between checkpoints (always one at the end)
   log_every: 10          # steps between rows of losses.csv
   num_workers: 0         # DataLoader workers (0 keeps runs bit-for-bit repeatable and resumable)

@@ -650,8 +650,7 @@ class NRSModel(nn.Module):
         if true_rotation is not None:
             if tuple(true_rotation.shape) != (B, C, 3, 3):
                 raise ValueError(f"true_rotation: expected (B, C, 3, 3) = {(B, C, 3, 3)}, got {tuple(true_rotation.shape)}")
-            Ts = [torch.cat([torch.cat([true_rotation[:, c].to(T), T[:, :3, 3:]], 2), T[:, 3:]], 1)
-                  for c, T in enumerate(Ts)]
+            Ts = [poses._from_rt(true_rotation[:, c].to(T), T[:, :3, 3]) for c, T in enumerate(Ts)]
         # decoupled ray gradient (schedules.ray_temperature_pitches): depth and pose learn through a
         # projection onto the detached rays at the schedule's temperature; the rays learn through a
         # second projection of the detached points at the wider ray temperature
