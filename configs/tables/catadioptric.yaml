@@ -3,7 +3,7 @@
 # config: `python -m nrs_lite train --config configs/tables/catadioptric/<row>.yaml` trains that row alone).
 title: "OmniCam result - catadioptric camera: odometry with a pinhole model vs a neural ray surface"
 paper_source: "Sec. 4.3 of the paper: OmniCam, ATE over 5-frame snippets, NRS-ResNet"
-columns: ["snippet_ate_mean", "snippet_ate_std", "abs_rel", "a1", "rays_mean_deg"]   # metrics shown in results/catadioptric.md (every metric goes to the json)
+columns: ["snippet_ate_mean", "snippet_ate_std", "abs_rel", "a1", "rays_mean_deg", "rays_median_deg", "ray_cv"]   # metrics shown in results/catadioptric.md (every metric goes to the json)
 rows:                  # in table order; paper: the paper's numbers for that row, or null
   - id: pinhole_dummy
     label: "Pinhole (dummy K)"

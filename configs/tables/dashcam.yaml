@@ -3,7 +3,7 @@
 # config: `python -m nrs_lite train --config configs/tables/dashcam/<row>.yaml` trains that row alone).
 title: "DashCam (fisheye behind a curved windshield): pinhole model vs neural ray surface"
 paper_source: "Supplementary material of the paper (internal DashCam data): qualitative only, no numbers"
-columns: ["abs_rel", "sq_rel", "rmse", "a1", "abs_rel_z", "snippet_ate_mean", "rays_mean_deg"]   # metrics shown in results/dashcam.md (every metric goes to the json)
+columns: ["abs_rel", "sq_rel", "rmse", "a1", "abs_rel_z", "snippet_ate_mean", "rays_mean_deg", "rays_median_deg", "ray_cv"]   # metrics shown in results/dashcam.md (every metric goes to the json)
 rows:                  # in table order; paper: the paper's numbers for that row, or null
   - id: pinhole_dummy
     label: "Pinhole (dummy K)"

@@ -3,7 +3,7 @@
 # config: `python -m nrs_lite train --config configs/tables/pinhole/<row>.yaml` trains that row alone).
 title: "Table 1 - near-pinhole camera: pinhole template vs learned ray surface"
 paper_source: "Table 1 of the paper: KITTI Eigen split, NRS-ResNet, up to 80 m (Gordon et al. 2019 for the learned pinhole)"
-columns: ["abs_rel", "sq_rel", "rmse", "a1", "abs_rel_z", "a1_z", "rays_mean_deg"]   # metrics shown in results/pinhole.md
+columns: ["abs_rel", "sq_rel", "rmse", "a1", "abs_rel_z", "a1_z", "rays_mean_deg", "rays_median_deg", "ray_cv"]   # metrics shown in results/pinhole.md
 # (every metric goes to the json); `_z`: the same pixels in z-depth, the kind of KITTI's ground truth (the paper's numbers)
 rows:                  # in table order; paper: the paper's numbers for that row, or null
   - id: template_known
