@@ -18,6 +18,9 @@ model:
   depth_normalization: mean_inverse   # the loss warps with depth scaled to a mean inverse depth of 1: without
                                      # it RS-L's depth ran to max_depth in both seeds after the pose-order fix
                                      # (docs/learning_the_ray_surface.md, "The pinhole RS-L row's depth went to max_depth")
+  depth_level_weight: 0.01            # a small anchor on each image's mean inverse depth (at 1/init_depth): the
+  init_depth: 3.16                    # normalised loss cannot see the level, and PH-K's seed 2 saturated at max_depth
+                                      # without it (docs, "A third pinhole seed"; the anchor: "Auto-masking at the start")
 train:
   steps: 1000
   checkpoint_every: 100
