@@ -13,6 +13,7 @@ the loss rescales every depth map to a mean inverse depth of 1, so "far" becomes
 there: the ratio then tells how much the depth's structure, not its parallax, explains.
 
     python bench/diagnostics/depth_use.py --checkpoint results/pinhole/nrs_dummy/run/checkpoint.pt
+    python bench/diagnostics/depth_use.py --checkpoint ... --sequence val   # the held-out drive instead
 
 Measured (docs/learning_the_ray_surface.md, "The pinhole RS-L row's depth went to max_depth"):
 the pinhole table's RS-L row (seed 0, ``pose_order: temporal``, PyTorch's PoseNet init) at steps
@@ -96,6 +97,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--frames", type=int, default=16, help="training frames in the batch (spread over the data)")
+    p.add_argument("--sequence", default=None,
+                   help="evaluate on this sequence of the data folder (e.g. val, the held-out drive); default: the training frames")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -104,12 +107,14 @@ def main(argv=None) -> int:
     checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     if "schedules" not in checkpoint:
         raise SystemExit(f"--checkpoint: expected a training checkpoint with its schedules, got {path}")
+    if args.sequence is not None:
+        cfg["data"]["train_sequences"] = [args.sequence]
     dataset = make_datasets(cfg, Path(cfg["data"]["root"]))[0]
     every = max(1, len(dataset) // args.frames)
     batch = _collate([dataset[i] for i in range(0, len(dataset), every)][: args.frames])
     result = depth_use(model, batch, schedule_values(checkpoint), cfg["data"]["context"],
                        automask=bool(cfg["train"].get("automask", True)))
-    print(f"step {checkpoint['step']}: photometric loss, predicted depth {result['predicted']:.4f}, "
+    print(f"step {checkpoint['step']} ({args.sequence or 'training frames'}): photometric loss, predicted depth {result['predicted']:.4f}, "
           f"every pixel at max_depth {result['far']:.4f}"
           + (f", true range rescaled {result['true']:.4f}" if "true" in result else "")
           + f"; far / predicted {result['far'] / result['predicted']:.2f}")
