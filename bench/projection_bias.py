@@ -1,19 +1,21 @@
 """How far is the softmax projection (eq. 10) from the exact one at the TRUE camera, depth and pose?
 
-Every target pixel of the synthetic fisheye drive is lifted with its true ray and range, moved
-into each context frame with the true pose and projected twice: exactly (the data's analytic
-Kannala-Brandt camera) and with the softmax over the true ray surface (11 x 11 windows centred on
+Every target pixel of the synthetic fisheye drive (``--camera`` another of bench/ray_learning.py's
+drives) is lifted with its true ray and range, moved into each context frame with the true pose and
+projected twice: exactly (the data's analytic camera, Kannala-Brandt for the fisheye) and with the softmax over the true ray surface (11 x 11 windows centred on
 the exact match, candidates limited to the image circle as in training). Their difference is the
 projection's bias; it is what a ray kernel of that width pulls the learned rays towards. Printed
 per kernel width (pitches of the true surface): the median distance, and the mean radial component
 (negative = towards the image centre) per ring of exact-match radius.
 
-    python bench/projection_bias.py [--widths 0.5 1 2 3] [--pairs 20] [--threads 1]
+    python bench/projection_bias.py [--widths 0.5 1 2 3] [--pairs 20] [--threads 1] [--camera fisheye|pinhole]
 
 Measured (``--pairs 10``): the interior is unbiased to 0.01-0.03 px (median 0.007 px at 1 pitch,
 0.034 at 2), the image circle's last pixels (29-32 px from the centre) are pulled 0.32 px (1 pitch)
 / 0.99 px (2 pitches) inwards, where the candidate mask cuts the kernel
-(docs/learning_the_ray_surface.md, late update).
+(docs/learning_the_ray_surface.md, late update). ``--camera pinhole`` (session 33): median 0.041 px at
+1 pitch, the match a little outward, +0.007 px near the centre to +0.045 px at the edges (the pinhole's
+pixels get denser in angle away from its centre; 2 pitches: 0.120 px, +0.03 to +0.13).
 """
 
 from __future__ import annotations

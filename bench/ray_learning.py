@@ -2,7 +2,7 @@
 
 Only the ray surface is optimised (Adam): a residual grid on the dummy pinhole template or, with
 ``--residual radial``, the learned radial camera (``model.RadialRays``); depth, poses and images
-are the synthetic drive's ground truth (fisheye, or ``--camera catadioptric``), and the loss is the model's own path (window
+are the synthetic drive's ground truth (fisheye, or ``--camera catadioptric`` / ``pinhole``), and the loss is the model's own path (window
 centred on the template's flow or, with ``--center surface``, where the learned surface sees the
 point; softmax projection eq. 10, warp, photometric loss with auto-mask).
 This isolates the ray-surface part of NRS from depth and pose learning: it shows how fast the
@@ -12,7 +12,7 @@ rays can converge at all, and how the width of the softmax kernel changes that.
                                  [--center template|surface] [--init template|true]
                                  [--decay none|cosine] [--cell 8] [--levels 1]
                                  [--pitch-of template|surface] [--threads 1]
-                                 [--camera fisheye|catadioptric] [--residual grid|radial]
+                                 [--camera fisheye|catadioptric|pinhole] [--residual grid|radial]
                                  [--mask cut|none|match]
 
 ``--init true`` starts from the grid closest to the true rays (least squares) instead of the
@@ -27,6 +27,9 @@ lr 0.02, 600 steps: with ``--mask cut`` and the default widths in template pitch
 mirror's own pitch) 0.4-1.1 degrees median from step 350; with a kernel of 1 pitch of the surface
 itself (as ``--pitch-of surface``, a loop on the table's 160-frame drive) 5.7 degrees with the cut mask,
 3.0-3.1 with ``none`` / ``match``: the cut kernel spreads the learned camera out at the mirror's edges.
+On the pinhole drive (session 33), grid residual, 1 pitch of the surface: from the true rays at lr 0.005
+(cosine) they stay within 0.3 degrees median for 400 steps, so the loss's minimum is at the true camera;
+from the dummy template at lr 0.05 they move towards it, 7.2 -> 4.1 degrees in 400 steps.
 
 Prints, per width (in ray pitches), the mean / median angular error to the true rays every 50
 steps, over the pixels that see a surface in some frame (sky pixels get no gradient here: their
@@ -50,7 +53,7 @@ from nrs_lite.train import generate_synthetic
 
 SPEC = {"camera": "fisheye", "size": [64, 96], "train_frames": 60, "val_frames": 0, "seed": 0,
         "pan_deg": 8.0, "nod_deg": 3.0}
-CAMERAS = ("fisheye", "catadioptric")
+CAMERAS = ("fisheye", "catadioptric", "pinhole")
 
 
 def load(root: Path):

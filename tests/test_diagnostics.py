@@ -378,3 +378,28 @@ def test_ray_learning_moves_the_radial_camera_towards_the_mirror_with_true_depth
     assert rows[0][2] > 55.0 and rows[-1][2] < rows[0][2] - 10.0, rows
     with pytest.raises(ValueError, match="radial"):
         bench.run(1.0, 1, 0.02, data, residual="radial", init="true")
+
+
+def test_depth_use_main_evaluates_the_sequence_asked_for(tmp_path, capsys):
+    # bench/diagnostics/depth_use.py --sequence val: a 2-step run's checkpoint evaluated on its training
+    # frames and on a held-out drive 300 m further down the street; the two lines name their frames and
+    # their losses differ (another stretch of street), and an unknown sequence is a one-line error
+    from nrs_lite.train import Trainer, load_config
+
+    mod = _module("depth_use")
+    root = tmp_path / "data"
+    synth.write_sequence(root / "train", "pinhole", frames=4, size=(64, 96), progress=False, pan_deg=8.0)
+    synth.write_sequence(root / "val", "pinhole", frames=4, size=(64, 96), progress=False, pan_deg=8.0, start=300.0)
+    cfg = load_config(None, {"data.root": str(root), "data.val_sequence": "val", "out": str(tmp_path / "run"),
+                             "model.camera_mode": "template_known", "train.steps": 2, "train.batch_size": 2,
+                             "train.progress": False}, fast=False)
+    Trainer(cfg, resume=False).train()
+    checkpoint = str(tmp_path / "run" / "checkpoint.pt")
+    lines = {}
+    for sequence in (None, "val"):
+        assert mod.main(["--checkpoint", checkpoint, "--frames", "2"] + (["--sequence", sequence] if sequence else [])) == 0
+        lines[sequence] = capsys.readouterr().out.strip()
+    assert "(training frames)" in lines[None] and "(val)" in lines["val"]
+    assert lines[None].split("):")[1] != lines["val"].split("):")[1]
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        mod.main(["--checkpoint", checkpoint, "--sequence", "nowhere"])
