@@ -1,9 +1,10 @@
 """How far is the softmax projection (eq. 10) from the exact one at the TRUE camera, depth and pose?
 
-Every target pixel of the synthetic fisheye drive (``--camera`` another of bench/ray_learning.py's
+Every target pixel of the synthetic fisheye drive (``--camera``: another of bench/ray_learning.py's
 drives) is lifted with its true ray and range, moved into each context frame with the true pose and
-projected twice: exactly (the data's analytic camera, Kannala-Brandt for the fisheye) and with the softmax over the true ray surface (11 x 11 windows centred on
-the exact match, candidates limited to the image circle as in training). Their difference is the
+projected twice: exactly (the data's analytic camera, Kannala-Brandt for the fisheye) and with the
+softmax over the true ray surface (11 x 11 windows centred on the exact match, candidates limited to
+the image circle as in training). Their difference is the
 projection's bias; it is what a ray kernel of that width pulls the learned rays towards. Printed
 per kernel width (pitches of the true surface): the median distance, and the mean radial component
 (negative = towards the image centre) per ring of exact-match radius.

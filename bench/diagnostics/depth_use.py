@@ -1,10 +1,11 @@
 """Does a trained model's warp use its depth? Its photometric loss with the predicted depth against
 the same loss with every pixel at ``model.max_depth`` (no parallax: the warp is the rotation alone).
 
-For a checkpoint and training frames, the model's own loss (eq. 4's photometric term, eq. 5's minimum
-over the contexts, auto-masking as trained; schedule values of the checkpoint's step) is evaluated
-three times: with the predicted depth, with the far depth everywhere, and with the data's true range
-rescaled to the prediction's median (synthetic drives). A healthy run explains the motion with depth
+For a checkpoint and training frames (or, with ``--sequence``, another drive of its data folder),
+the model's own loss (eq. 4's photometric term, eq. 5's minimum over the contexts, auto-masking as
+trained; schedule values of the checkpoint's step) is evaluated three times: with the predicted
+depth, with the far depth everywhere, and with the data's true range rescaled to the prediction's
+median (synthetic drives). A healthy run explains the motion with depth
 (``far / predicted`` well above 1: 1.86 for the finished pinhole PH-K row); a ratio near or below 1
 means the camera, pose and depth have found a warp that parallax does not improve, and the depth
 drifts to ``max_depth`` until its sigmoid saturates (the trainer's warning "predicts ... at every
@@ -96,7 +97,7 @@ def depth_use(model, batch: dict, sched: dict, offsets, automask: bool = True) -
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", required=True)
-    p.add_argument("--frames", type=int, default=16, help="training frames in the batch (spread over the data)")
+    p.add_argument("--frames", type=int, default=16, help="frames in the batch (spread over the training frames or --sequence)")
     p.add_argument("--sequence", default=None,
                    help="evaluate on this sequence of the data folder (e.g. val, the held-out drive); default: the training frames")
     p.add_argument("--threads", type=int, default=1)
