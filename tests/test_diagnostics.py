@@ -380,6 +380,26 @@ def test_ray_learning_moves_the_radial_camera_towards_the_mirror_with_true_depth
         bench.run(1.0, 1, 0.02, data, residual="radial", init="true")
 
 
+def test_ray_learning_decoder_reaches_the_fisheye_when_told_the_rays(tmp_path):
+    # bench/ray_learning.py --residual decoder --target rays: the paper's per-frame decoder (and the encoder)
+    # at the paper's lr 2e-4, trained on the true rays themselves, leaves the dummy template (39 deg from the
+    # fisheye) within 50 steps (the bench's 60-frame drive: 8.4 deg at step 50); the photometric target runs
+    # through the same decoder path; a target that does not exist is an error naming the ones that do
+    spec = importlib.util.spec_from_file_location("ray_learning", ROOT / "bench" / "ray_learning.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    seq = tmp_path / "drive" / "train"
+    synth.write_sequence(seq, "fisheye", frames=6, size=(64, 96), progress=False, pan_deg=8.0, nod_deg=3.0)
+    data = bench.load(seq)
+    rows = bench.run(1.0, 50, bench.DEFAULT_LR["decoder"], data, residual="decoder", target="rays")
+    assert [r[0] for r in rows] == [0, 50]
+    assert rows[0][2] > 30.0 and rows[-1][2] < 0.5 * rows[0][2], rows
+    photometric = bench.run(1.0, 2, bench.DEFAULT_LR["decoder"], data, residual="decoder", batch=2)
+    assert len(photometric) == 1 and photometric[0][2] > 30.0
+    with pytest.raises(ValueError, match="photometric"):
+        bench.run(1.0, 1, 2e-4, data, residual="decoder", target="depth")
+
+
 def test_depth_use_main_evaluates_the_sequence_asked_for(tmp_path, capsys):
     # bench/diagnostics/depth_use.py --sequence val: a 2-step run's checkpoint evaluated on its training
     # frames and on a held-out drive 300 m further down the street; the two lines name their frames and
