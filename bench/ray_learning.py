@@ -14,7 +14,7 @@ rays can converge at all, and how the width of the softmax kernel changes that.
                                  [--center template|surface] [--init template|true]
                                  [--decay none|cosine] [--cell 8] [--levels 1]
                                  [--pitch-of template|surface] [--threads 1]
-                                 [--camera fisheye|catadioptric|pinhole] [--residual grid|radial]
+                                 [--camera fisheye|catadioptric|pinhole] [--residual grid|radial|decoder]
                                  [--mask cut|none|match] [--target photometric|rays]
 
 ``--init true`` starts from the grid closest to the true rays (least squares) instead of the
@@ -120,8 +120,9 @@ DEFAULT_LR = {"grid": 0.05, "radial": 0.05, "decoder": 2e-4}  # --lr when not gi
 def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4, seed: int = 0,
         window: int = 11, center: str = "template", init: str = "template", decay: str = "none",
         levels: int = 1, pitch_of: str = "template", residual: str = "grid", mask: str = "none",
-        target: str = "photometric") -> list:
-    """Optimise the ray surface alone for ``steps``; rows (step, mean, median degrees off the true rays)."""
+        target: str = "photometric", every: int = 50) -> list:
+    """Optimise the ray surface alone for ``steps``; rows (step, mean, median degrees off the true rays)
+    every ``every`` steps and at the end."""
     meta, images, contexts, depth, T_all, true, valid = data
     H, W = images.shape[-2:]
     if target not in TARGETS:
@@ -152,7 +153,7 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
     candidates = None if mask == "none" else valid.expand(batch, 1, H, W)
     rows = []
     for step in range(steps + 1):
-        if step % 50 == 0:
+        if step % every == 0 or step == steps:
             with torch.no_grad():
                 if residual == "decoder":  # per frame: the mean over the probe frames of each one's error
                     qp = model.predict(images[probe])["rays"]

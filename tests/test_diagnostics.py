@@ -383,8 +383,8 @@ def test_ray_learning_moves_the_radial_camera_towards_the_mirror_with_true_depth
 def test_ray_learning_decoder_reaches_the_fisheye_when_told_the_rays(tmp_path):
     # bench/ray_learning.py --residual decoder --target rays: the paper's per-frame decoder (and the encoder)
     # at the paper's lr 2e-4, trained on the true rays themselves, leaves the dummy template (39 deg from the
-    # fisheye) within 50 steps (the bench's 60-frame drive: 8.4 deg at step 50); the photometric target runs
-    # through the same decoder path; a target that does not exist is an error naming the ones that do
+    # fisheye) within 50 steps (the bench's 60-frame drive: 8.4 deg at step 50); the photometric target starts
+    # from the same decoder and its gradient moves it; a target that does not exist is an error naming the ones that do
     spec = importlib.util.spec_from_file_location("ray_learning", ROOT / "bench" / "ray_learning.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
@@ -394,8 +394,9 @@ def test_ray_learning_decoder_reaches_the_fisheye_when_told_the_rays(tmp_path):
     rows = bench.run(1.0, 50, bench.DEFAULT_LR["decoder"], data, residual="decoder", target="rays")
     assert [r[0] for r in rows] == [0, 50]
     assert rows[0][2] > 30.0 and rows[-1][2] < 0.5 * rows[0][2], rows
-    photometric = bench.run(1.0, 2, bench.DEFAULT_LR["decoder"], data, residual="decoder", batch=2)
-    assert len(photometric) == 1 and photometric[0][2] > 30.0
+    photometric = bench.run(1.0, 2, bench.DEFAULT_LR["decoder"], data, residual="decoder", batch=2, every=1)
+    assert [r[0] for r in photometric] == [0, 1, 2] and photometric[0][1:] == rows[0][1:]  # the same start
+    assert photometric[2][1] != photometric[0][1], photometric  # the loss's gradient reached the decoder
     with pytest.raises(ValueError, match="photometric"):
         bench.run(1.0, 1, 2e-4, data, residual="decoder", target="depth")
 
