@@ -11,8 +11,8 @@ from nrs_lite.data import SequenceDataset
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _module(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / "diagnostics" / f"{name}.py")
+def _module(name, folder="bench/diagnostics"):
+    spec = importlib.util.spec_from_file_location(name, ROOT / folder / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -363,16 +363,19 @@ def test_window_coverage_finds_the_matches_the_template_flow_misses_on_the_catad
         assert len(err) == 1 and expected in err[0], err
 
 
+def _ray_learning_drive(tmp_path, camera):
+    """bench/ray_learning.py as a module and a 6-frame look-around drive of ``camera`` loaded by it."""
+    bench = _module("ray_learning", "bench")
+    seq = tmp_path / "drive" / "train"
+    synth.write_sequence(seq, camera, frames=6, size=(64, 96), progress=False, pan_deg=8.0, nod_deg=3.0)
+    return bench, bench.load(seq)
+
+
 def test_ray_learning_moves_the_radial_camera_towards_the_mirror_with_true_depth_and_pose(tmp_path):
     # bench/ray_learning.py --camera catadioptric --residual radial: only the radial camera is learned,
     # depth and poses are the drive's truth; 50 steps take it from the template (64 deg median) towards
     # the mirror camera (the bench's 60-frame drive: 39 deg at step 50, 0.4-1.1 from step 350)
-    spec = importlib.util.spec_from_file_location("ray_learning", ROOT / "bench" / "ray_learning.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    seq = tmp_path / "drive" / "train"
-    synth.write_sequence(seq, "catadioptric", frames=6, size=(64, 96), progress=False, pan_deg=8.0, nod_deg=3.0)
-    data = bench.load(seq)
+    bench, data = _ray_learning_drive(tmp_path, "catadioptric")
     rows = bench.run(1.0, 50, 0.02, data, residual="radial", mask="cut")
     assert [r[0] for r in rows] == [0, 50]
     assert rows[0][2] > 55.0 and rows[-1][2] < rows[0][2] - 10.0, rows
@@ -385,12 +388,7 @@ def test_ray_learning_decoder_reaches_the_fisheye_when_told_the_rays(tmp_path):
     # at the paper's lr 2e-4, trained on the true rays themselves, leaves the dummy template (39 deg from the
     # fisheye) within 50 steps (the bench's 60-frame drive: 8.4 deg at step 50); the photometric target starts
     # from the same decoder and its gradient moves it; a target that does not exist is an error naming the ones that do
-    spec = importlib.util.spec_from_file_location("ray_learning", ROOT / "bench" / "ray_learning.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    seq = tmp_path / "drive" / "train"
-    synth.write_sequence(seq, "fisheye", frames=6, size=(64, 96), progress=False, pan_deg=8.0, nod_deg=3.0)
-    data = bench.load(seq)
+    bench, data = _ray_learning_drive(tmp_path, "fisheye")
     rows = bench.run(1.0, 50, bench.DEFAULT_LR["decoder"], data, residual="decoder", target="rays")
     assert [r[0] for r in rows] == [0, 50]
     assert rows[0][2] > 30.0 and rows[-1][2] < 0.5 * rows[0][2], rows
