@@ -105,6 +105,8 @@ train:
                          # the translation still PoseNet's; what depth and camera reach when the rotation is right
                          # (null = off, PoseNet's own rotation, and finished rows keep their config hashes;
                          # docs/learning_the_ray_surface.md, "The true rotation in training")
+  true_translation: null # true: the same diagnostic for the translation; with true_rotation, the warp uses the true
+                         # poses and depth learns their metric scale (fisheye table only: no depth normalisation there)
   checkpoint_every: 200  # steps between checkpoints (always one at the end)
   log_every: 10          # steps between rows of losses.csv
   num_workers: 0         # DataLoader workers (0 keeps runs bit-for-bit repeatable and resumable)

@@ -600,7 +600,8 @@ class NRSModel(nn.Module):
                 net_input: torch.Tensor | None = None, net_contexts: torch.Tensor | None = None,
                 target_mask: torch.Tensor | None = None, flipped: torch.Tensor | None = None,
                 alpha: float = 0.85, smooth_weight: float = 1e-3, automask: bool = True,
-                context_offsets=None, true_rotation: torch.Tensor | None = None) -> dict:
+                context_offsets=None, true_rotation: torch.Tensor | None = None,
+                true_translation: torch.Tensor | None = None) -> dict:
         """Self-supervised loss of one batch (eq. 4), averaged over scales.
 
         Args:
@@ -616,6 +617,8 @@ class NRSModel(nn.Module):
             true_rotation: (B,C,3,3) or None. A diagnostic (``train.true_rotation``): each context's
                 rotation taken from the truth, the translation still PoseNet's; what the loss reaches
                 when the pose network's rotation is right.
+            true_translation: (B,C,3) or None. The same for the translation (``train.true_translation``);
+                with both given the warp uses the true poses, and depth learns their metric scale.
 
         With ``sched["ray_temperature"]`` set (``schedules.ray_temperature_pitches``) and a learned
         ray surface, the loss has two projections: depth and pose see the rays detached at
@@ -651,6 +654,10 @@ class NRSModel(nn.Module):
             if tuple(true_rotation.shape) != (B, C, 3, 3):
                 raise ValueError(f"true_rotation: expected (B, C, 3, 3) = {(B, C, 3, 3)}, got {tuple(true_rotation.shape)}")
             Ts = [poses._from_rt(true_rotation[:, c].to(T), T[:, :3, 3]) for c, T in enumerate(Ts)]
+        if true_translation is not None:
+            if tuple(true_translation.shape) != (B, C, 3):
+                raise ValueError(f"true_translation: expected (B, C, 3) = {(B, C, 3)}, got {tuple(true_translation.shape)}")
+            Ts = [poses._from_rt(T[:, :3, :3], true_translation[:, c].to(T)) for c, T in enumerate(Ts)]
         # decoupled ray gradient (schedules.ray_temperature_pitches): depth and pose learn through a
         # projection onto the detached rays at the schedule's temperature; the rays learn through a
         # second projection of the detached points at the wider ray temperature

@@ -529,18 +529,19 @@ class Trainer:
         batch = self._augment(batch)
         dev = self.device
         mask = batch.get("valid") if self.cfg["data"].get("mask_from_data", True) else None
-        true_rotation = None
-        if tr.get("true_rotation"):  # a diagnostic: the true rotation, PoseNet's translation
-            if "T_ctx_from_tgt" not in batch:
-                raise ValueError("train.true_rotation: expected true poses in the training data (poses.txt), got none")
-            true_rotation = batch["T_ctx_from_tgt"][..., :3, :3].to(dev)
+        true = {}  # diagnostics: the true rotation and/or translation instead of PoseNet's
+        for key, part in (("true_rotation", (slice(None, 3), slice(None, 3))), ("true_translation", (slice(None, 3), 3))):
+            if tr.get(key):
+                if "T_ctx_from_tgt" not in batch:
+                    raise ValueError(f"train.{key}: expected true poses in the training data (poses.txt), got none")
+                true[key] = batch["T_ctx_from_tgt"][(Ellipsis,) + part].to(dev)
         self.ddp.train()
         out = self.ddp(batch["image"].to(dev), batch["context"].to(dev), sched,
                        net_input=batch["net_image"].to(dev), net_contexts=batch["net_context"].to(dev),
                        target_mask=None if mask is None else mask.to(dev), flipped=batch["flipped"].to(dev),
                        alpha=float(tr["ssim_alpha"]), smooth_weight=float(tr["smooth_weight"]),
                        automask=self._automask_now(),
-                       context_offsets=tuple(self.cfg["data"]["context"]), true_rotation=true_rotation)
+                       context_offsets=tuple(self.cfg["data"]["context"]), **true)
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()
         at, ray_at, factor = self._decay

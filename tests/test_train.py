@@ -17,7 +17,7 @@ import torch
 import yaml
 
 from nrs_lite import losses, poses, projection, warp
-from nrs_lite.model import CAMERA_MODES, NRSModel, flip_rays
+from nrs_lite.model import CAMERA_MODES, NRSModel, flip_pose, flip_rays
 from nrs_lite.train import ConfigError, Trainer, flip_batch, generate_synthetic, load_checkpoint, load_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -1230,4 +1230,53 @@ def test_true_rotation_replaces_posenets_rotation_and_keeps_its_translation(data
         assert torch.allclose(out["T_ctx_from_tgt"][c][:, :3, :3], truth[:, c, :3, :3])
     del batch["T_ctx_from_tgt"]
     with pytest.raises(ValueError, match=r"train.true_rotation: expected true poses in the training data \(poses.txt\), got none"):
+        tr.train_step(batch)
+
+
+def test_true_translation_replaces_posenets_translation_and_with_the_rotation_gives_the_true_pose(data, tmp_path):
+    # train.true_translation (a diagnostic): PoseNet's rotation with the true translation; both
+    # switches together warp with the true poses
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    torch.manual_seed(0)
+    target, contexts = torch.rand(2, 3, 32, 64), torch.rand(2, 2, 3, 32, 64)
+    sched = {"lambda_r": 1.0, "temperature": None, "window": None}
+    model = NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "pose_order": "temporal"}).eval()
+    t = 0.3 * torch.randn(2, 2, 3)
+    out = model(target, contexts, sched, context_offsets=(-1, 1), true_translation=t)
+    for c, offset in enumerate((-1, 1)):
+        T, own = out["T_ctx_from_tgt"][c], model.pose(target, contexts[:, c], offset)
+        assert torch.allclose(T[:, :3, 3], t[:, c]) and not torch.allclose(own[:, :3, 3], t[:, c])
+        assert torch.equal(T[:, :3, :3], own[:, :3, :3])
+    out["loss"].backward()
+    assert model.pose_net.pred.weight.grad.abs().sum() > 0  # the rotation still learns
+    with pytest.raises(ValueError, match=r"true_translation: expected \(B, C, 3\) = \(2, 2, 3\), got \(2, 3\)"):
+        model(target, contexts, sched, true_translation=t[:, 0])
+    R = axis_angle_to_rotation_matrix(0.05 * torch.randn(4, 3)).view(2, 2, 3, 3)
+    out = model(target, contexts, sched, context_offsets=(-1, 1), true_rotation=R, true_translation=t)
+    for c in range(2):
+        assert torch.allclose(out["T_ctx_from_tgt"][c][:, :3, :3], R[:, c])
+        assert torch.allclose(out["T_ctx_from_tgt"][c][:, :3, 3], t[:, c])
+    # through the trainer, both switches (flips on: the flipped items' poses are mirrored with them)
+    tr = Trainer(tiny(data, tmp_path / "pose", **{"train.true_rotation": True, "train.true_translation": True,
+                                                  "augment.flip": 0.5}))
+    torch.manual_seed(1)
+    batch = next(iter(tr._loader()))
+    truth, flipped = batch["T_ctx_from_tgt"].clone(), None
+    aug = tr._augment
+
+    def keep(b):
+        nonlocal flipped
+        b = aug(b)
+        flipped = b["flipped"].clone()
+        return b
+
+    tr._augment = keep
+    _, out = tr.train_step(batch)
+    assert flipped.any() and not flipped.all(), "the seed should flip some items and not others"
+    truth = torch.where(flipped.view(-1, 1, 1, 1), flip_pose(truth), truth)
+    for c in range(truth.shape[1]):
+        assert torch.allclose(out["T_ctx_from_tgt"][c], truth[:, c], atol=1e-6)
+    del batch["T_ctx_from_tgt"]
+    with pytest.raises(ValueError, match=r"train.true_rotation: expected true poses"):
         tr.train_step(batch)
