@@ -422,3 +422,26 @@ def test_depth_use_main_evaluates_the_sequence_asked_for(tmp_path, capsys):
     assert lines[None].split("):")[1] != lines["val"].split("):")[1]
     with pytest.raises(FileNotFoundError, match="nowhere"):
         mod.main(["--checkpoint", checkpoint, "--sequence", "nowhere"])
+
+
+def test_pose_rotation_learns_the_turn_when_handed_the_true_translation(tmp_path):
+    # bench/diagnostics/pose_rotation.py --given translation: PoseNet alone, with the drive's true range,
+    # rays and translation, learns the look-around's rotation (the bench's 60-frame drive: gain 0.99,
+    # error 0.16 of 0.93 deg at step 100); here a short drive that turns twice as far; bad options are
+    # one-line errors
+    pose_rotation = _module("pose_rotation")
+    bench = _module("ray_learning", "bench")
+    seq = tmp_path / "drive" / "train"
+    synth.write_sequence(seq, "fisheye", frames=10, size=(64, 96), progress=False, pan_deg=16.0, nod_deg=6.0)
+    data = bench.load(seq)
+    rows = pose_rotation.run(data, 60, given="translation", every=60, printer=lambda line: None)
+    assert [r[0] for r in rows] == [0, 60]
+    for offset in pose_rotation.OFFSETS:
+        _, err0, true0, _ = rows[0][1][offset]
+        gain, err, true, _ = rows[-1][1][offset]
+        assert true == true0 > 0.4, rows
+        assert gain > 0.6 and err < 0.5 * min(err0, true), rows
+    with pytest.raises(ValueError, match="given: expected one of"):
+        pose_rotation.run(data, 1, given="rotation")
+    with pytest.raises(ValueError, match="depth_scale: expected a positive factor, got 0"):
+        pose_rotation.run(data, 1, depth_scale=0)

@@ -1,0 +1,131 @@
+"""Can the pose network learn the drive's rotation when everything else is true? PoseNet alone is
+trained from the photometric loss (eq. 4-5, the model's softmax projection, eq. 10) with the drive's
+true range and true camera (its rays), so nothing but the pose network can explain the motion;
+``--given translation`` also hands it the true translation, so only the rotation is left to learn.
+Printed every ``--every`` steps, per context offset over all frames of the drive: the rotation gain
+(least-squares slope of the predicted axis-angle vectors on the true ones: 1 = learned, 0 = none),
+the median rotation error and the median cosine of the translation with the true one.
+
+    python bench/diagnostics/pose_rotation.py --steps 600                      # 64x96 fisheye drive
+    python bench/diagnostics/pose_rotation.py --steps 600 --given translation
+    python bench/diagnostics/pose_rotation.py --steps 600 --depth-scale 0.01   # the translation PoseNet starts at
+    python bench/diagnostics/pose_rotation.py --steps 600 --size 128 192       # twice the resolution
+
+The question behind it (docs/learning_the_ray_surface.md, "The rotation is what the decoder
+misses"): in joint training no model here learns the +-8 deg look-around's rotation (a frame turns
+by a median 0.75 deg, ~0.4 pixel of the 64x96 fisheye), and with the true rotation the paper's decoder
+learns the fisheye (38.6 -> 13.7 deg). Whether the pose network cannot see the turn at this
+resolution or the learned depth explains it away decides where a fix belongs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+from kornia.geometry.conversions import rotation_matrix_to_axis_angle
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from ray_learning import SPEC, load, photometric  # noqa: E402
+
+from nrs_lite import projection  # noqa: E402
+from nrs_lite.model import NRSModel  # noqa: E402
+from nrs_lite.poses import rotation_angle_deg  # noqa: E402
+from nrs_lite.train import generate_synthetic  # noqa: E402
+
+GIVEN = ("nothing", "translation")
+OFFSETS = (-1, 1)
+
+
+def rotation_report(model, images, contexts, T_true) -> dict:
+    """{offset: (gain, median rotation error deg, median true rotation deg, median translation cosine)}."""
+    out = {}
+    with torch.no_grad():
+        for c, offset in enumerate(OFFSETS):
+            T = torch.cat([model.pose(images[i:i + 8], contexts[i:i + 8, c], offset) for i in range(0, len(images), 8)]).double()
+            true = T_true[:, c].double()
+            pred_v = rotation_matrix_to_axis_angle(T[:, :3, :3].float().contiguous()).double()
+            true_v = rotation_matrix_to_axis_angle(true[:, :3, :3].float().contiguous()).double()
+            gain = float((pred_v * true_v).sum() / (true_v * true_v).sum().clamp(min=1e-12))
+            err = torch.tensor([rotation_angle_deg(a @ b.T) for a, b in zip(T[:, :3, :3], true[:, :3, :3])])
+            rot = torch.tensor([rotation_angle_deg(b) for b in true[:, :3, :3]])
+            t, tt = T[:, :3, 3], true[:, :3, 3]
+            cos = (t * tt).sum(1) / (t.norm(dim=1) * tt.norm(dim=1)).clamp(min=1e-12)
+            out[offset] = (gain, float(err.median()), float(rot.median()), float(cos.median()))
+    return out
+
+
+def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int = 4, seed: int = 0,
+        width: float = 1.0, window: int = 11, every: int = 100, depth_scale: float = 1.0, printer=print) -> list:
+    """Train PoseNet alone for ``steps``; rows (step, {offset: rotation_report tuple}) every ``every`` steps.
+
+    ``depth_scale`` multiplies the true range and translation (the same scene, smaller): PoseNet's
+    output starts near zero (x 0.01), so a metric translation of ~0.75 m a frame takes it many steps
+    to reach, while at scale 0.01 the translation is where the untrained network already is."""
+    if given not in GIVEN:
+        raise ValueError(f"given: expected one of {GIVEN}, got {given!r}")
+    meta, images, contexts, depth, T_all, true, valid = data
+    if depth_scale <= 0:
+        raise ValueError(f"depth_scale: expected a positive factor, got {depth_scale}")
+    depth, T_all = depth * depth_scale, T_all.clone()
+    T_all[..., :3, 3] *= depth_scale
+    H, W = images.shape[-2:]
+    torch.manual_seed(seed)
+    model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "camera": meta["camera"],
+                      "pose_order": "temporal"})
+    opt = torch.optim.Adam(model.pose_net.parameters(), lr=lr)
+    seen = (depth > 0).any(0, keepdim=True) & valid
+    pitch = float(projection.angular_pitch(true, seen).nanmedian())
+    temperature = projection.temperature_for_width(width * pitch)
+    rows = []
+    for step in range(steps + 1):
+        if step % every == 0 or step == steps:
+            model.eval()
+            rep = rotation_report(model, images, contexts, T_all)
+            rows.append((step, rep))
+            printer(f"{step:5d}  " + "  ".join(f"{o:+d}: gain {g:5.2f}  rot err {e:4.2f} / {r:4.2f} deg  cos t {c:5.3f}"
+                                            for o, (g, e, r, c) in rep.items()))
+        if step == steps:
+            break
+        model.train()
+        t = torch.randint(0, images.shape[0], (batch,))
+        Ts = [model.pose(images[t], contexts[t, c], o) for c, o in enumerate(OFFSETS)]
+        if given == "translation":
+            Ts = [torch.cat([torch.cat([T[:, :3, :3], T_all[t, c, :3, 3:]], 2), T[:, 3:]], 1) for c, T in enumerate(Ts)]
+        q = true.expand(batch, 3, H, W)
+        loss = photometric(model, None, q, images[t], contexts[t], depth[t], torch.stack(Ts, 1), valid, seen,
+                           pitch, temperature, "template", window, "surface", None)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--given", default="nothing", choices=GIVEN, help="true parts of the pose handed to the warp")
+    ap.add_argument("--lr", type=float, default=2e-4)
+    ap.add_argument("--every", type=int, default=100)
+    ap.add_argument("--depth-scale", type=float, default=1.0,
+                    help="scale of the true range and translation (0.01: the translation PoseNet's output starts at)")
+    ap.add_argument("--size", type=int, nargs=2, default=[64, 96], metavar=("H", "W"))
+    ap.add_argument("--camera", default="fisheye", choices=("fisheye", "catadioptric", "pinhole"))
+    ap.add_argument("--pan", type=float, default=8.0, help="look-around yaw amplitude (deg); nod = 3/8 of it")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--data", default=None, help="where the drive is rendered (default data/synthetic/bench_<camera>_<H>x<W>_t60_pan<p>)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    H, W = args.size
+    spec = dict(SPEC, camera=args.camera, size=[H, W], pan_deg=args.pan, nod_deg=args.pan * 3 / 8)
+    root = Path(args.data or f"data/synthetic/bench_{args.camera}_{H}x{W}_t60_pan{args.pan:g}")
+    generate_synthetic(root, spec)
+    print(f"{args.camera} {H}x{W}, pan {args.pan:g} deg, given {args.given}, lr {args.lr:g}, depth scale {args.depth_scale:g}")
+    run(load(root / "train"), args.steps, args.given, args.lr, every=args.every, depth_scale=args.depth_scale)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
