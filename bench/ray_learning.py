@@ -185,7 +185,7 @@ def run(width: float, steps: int, lr: float, data, cell: int = 8, batch: int = 4
 
 
 def photometric(model, template, q, images, contexts, depth, T, valid, seen, pitch, temperature, pitch_of,
-                window, center, candidates) -> torch.Tensor:
+                window, center, candidates, automask: bool = True) -> torch.Tensor:
     """The model's loss of a batch through rays ``q`` (B,3,H,W), with its true depth and poses ``T`` (B,C,4,4)."""
     B, _, H, W = q.shape
     tau = temperature
@@ -204,7 +204,7 @@ def photometric(model, template, q, images, contexts, depth, T, valid, seen, pit
         synths.append(s)
         masks.append(m)
     return losses.reprojection_loss(images, synths, masks, contexts=list(contexts.unbind(1)),
-                                    target_mask=(depth > 0) & valid, automask=True)["loss"]
+                                    target_mask=(depth > 0) & valid, automask=automask)["loss"]
 
 
 def main(argv=None) -> None:

@@ -342,6 +342,9 @@ class NRSModel(nn.Module):
         pose_init = self.config.get("pose_init")
         if pose_init not in (None, "zero"):
             raise ConfigError(f"model.pose_init: expected null or 'zero', got {pose_init!r}")
+        pose_net = self.config.get("pose_net")
+        if pose_net not in (None, "split"):
+            raise ConfigError(f"model.pose_net: expected null or 'split', got {pose_net!r}")
         self.mask_candidates = self.config.get("mask_candidates", True)
         if not isinstance(self.mask_candidates, bool) and self.mask_candidates != "match":
             raise ConfigError(f"model.mask_candidates: expected true, false or 'match', got {self.mask_candidates!r}")
@@ -380,6 +383,9 @@ class NRSModel(nn.Module):
             intrinsics=mode == "pinhole_learned", pretrained=bool(self.config.get("pretrained", False)),
             init_depth=self.init_depth)
         self.pose_net = PoseNet(zero_init=pose_init == "zero")
+        # model.pose_net: split (experimental): the rotation from a second PoseNet of the same design, the
+        # translation from the first; a shared network learns the translation and not the turn (docs, session 35)
+        self.rot_net = PoseNet(zero_init=pose_init == "zero") if pose_net == "split" else None
         self.register_buffer("lambda_r", torch.tensor(1.0))
         self.known = None  # (fx, fy, cx, cy) floats of a known pinhole
         if mode in ("pinhole_known", "template_known", "nrs_known"):
@@ -555,9 +561,13 @@ class NRSModel(nn.Module):
         """
         from nrs_lite import poses
 
-        if self.pose_order == "temporal" and offset < 0:
-            return poses.invert(poses.pose_vec_to_mat(self.pose_net(context, target), rotation="euler"))
-        return poses.pose_vec_to_mat(self.pose_net(target, context), rotation="euler")
+        inverse = self.pose_order == "temporal" and offset < 0
+        first, second = (context, target) if inverse else (target, context)
+        vec = self.pose_net(first, second)
+        if self.rot_net is not None:  # model.pose_net: split - the rotation from its own network
+            vec = torch.cat([vec[:, :3], self.rot_net(first, second)[:, 3:]], dim=1)
+        T = poses.pose_vec_to_mat(vec, rotation="euler")
+        return poses.invert(T) if inverse else T
 
     # ------------------------------------------------------------------------------------------
     def project(self, cam, points: torch.Tensor, sched: dict, center: torch.Tensor | None = None,

@@ -437,8 +437,8 @@ def test_pose_rotation_learns_the_turn_when_handed_the_true_translation(tmp_path
     rows = pose_rotation.run(data, 60, given="translation", every=60, printer=lambda line: None)
     assert [r[0] for r in rows] == [0, 60]
     for offset in pose_rotation.OFFSETS:
-        _, err0, true0, _ = rows[0][1][offset]
-        gain, err, true, _ = rows[-1][1][offset]
+        _, err0, true0, _, _ = rows[0][1][offset]
+        gain, err, true, _, _ = rows[-1][1][offset]
         assert true == true0 > 0.4, rows
         assert gain > 0.6 and err < 0.5 * min(err0, true), rows
     with pytest.raises(ValueError, match="given: expected one of"):

@@ -1280,3 +1280,27 @@ def test_true_translation_replaces_posenets_translation_and_with_the_rotation_gi
     del batch["T_ctx_from_tgt"]
     with pytest.raises(ValueError, match=r"train.true_rotation: expected true poses"):
         tr.train_step(batch)
+
+
+def test_split_pose_net_takes_the_rotation_from_its_own_network_and_both_learn():
+    # model.pose_net: split (experimental): translation from pose_net, rotation from rot_net, for both
+    # pose orders; both networks get the loss's gradient; the default has no second network
+    from nrs_lite.model import ConfigError as ModelConfigError
+
+    torch.manual_seed(0)
+    target, contexts = torch.rand(2, 3, 32, 64), torch.rand(2, 2, 3, 32, 64)
+    model = NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "pose_order": "temporal",
+                      "pose_net": "split"}).eval()
+    for offset, (a, b) in ((1, (target, contexts[:, 1])), (-1, (contexts[:, 0], target))):
+        T = model.pose(target, contexts[:, 0 if offset < 0 else 1], offset)
+        want = poses.pose_vec_to_mat(torch.cat([model.pose_net(a, b)[:, :3], model.rot_net(a, b)[:, 3:]], 1))
+        assert torch.allclose(T, poses.invert(want) if offset < 0 else want, atol=1e-6)
+        own = poses.pose_vec_to_mat(model.pose_net(a, b))
+        assert not torch.allclose(want[:, :3, :3], own[:, :3, :3])  # not the first network's rotation
+    out = model(target, contexts, {"lambda_r": 1.0, "temperature": None, "window": None}, context_offsets=(-1, 1))
+    out["loss"].backward()
+    assert model.pose_net.pred.weight.grad[:3].abs().sum() > 0 and model.rot_net.pred.weight.grad[3:].abs().sum() > 0
+    assert model.pose_net.pred.weight.grad[3:].abs().sum() == 0  # the first network's rotation is unused
+    assert NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64}).rot_net is None
+    with pytest.raises(ModelConfigError, match="model.pose_net: expected null or 'split', got 'two'"):
+        NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "pose_net": "two"})

@@ -4,14 +4,15 @@ true range and true camera (its rays), so nothing but the pose network can expla
 ``--given translation`` also hands it the true translation, so only the rotation is left to learn.
 Printed every ``--every`` steps, per context offset over all frames of the drive: the rotation gain
 (least-squares slope of the predicted axis-angle vectors on the true ones: 1 = learned, 0 = none),
-the median rotation error and the median cosine of the translation with the true one.
+the median rotation error, and the median cosine and length ratio of the translation against the true
+one (with ``--given translation`` these are of PoseNet's own, unused translation).
 
     python bench/diagnostics/pose_rotation.py --steps 600                      # 64x96 fisheye drive
     python bench/diagnostics/pose_rotation.py --steps 600 --given translation
     python bench/diagnostics/pose_rotation.py --steps 600 --depth-scale 0.01   # the translation PoseNet starts at
     python bench/diagnostics/pose_rotation.py --steps 600 --size 128 192       # twice the resolution
 
-The question behind it (docs/learning_the_ray_surface.md, "The rotation is what the decoder
+The question behind it (docs/learning_the_ray_surface.md, "The rotation is what the paper's decoder
 misses"): in joint training no model here learns the +-8 deg look-around's rotation (a frame turns
 by a median 0.75 deg, ~0.4 pixel of the 64x96 fisheye), and with the true rotation the paper's decoder
 learns the fisheye (38.6 -> 13.7 deg). Whether the pose network cannot see the turn at this
@@ -40,7 +41,8 @@ OFFSETS = (-1, 1)
 
 
 def rotation_report(model, images, contexts, T_true) -> dict:
-    """{offset: (gain, median rotation error deg, median true rotation deg, median translation cosine)}."""
+    """{offset: (gain, median rotation error deg, median true rotation deg, median translation cosine,
+    median ratio of the predicted translation's length to the true one's)}."""
     out = {}
     with torch.no_grad():
         for c, offset in enumerate(OFFSETS):
@@ -53,12 +55,14 @@ def rotation_report(model, images, contexts, T_true) -> dict:
             rot = torch.tensor([rotation_angle_deg(b) for b in true[:, :3, :3]])
             t, tt = T[:, :3, 3], true[:, :3, 3]
             cos = (t * tt).sum(1) / (t.norm(dim=1) * tt.norm(dim=1)).clamp(min=1e-12)
-            out[offset] = (gain, float(err.median()), float(rot.median()), float(cos.median()))
+            ratio = t.norm(dim=1) / tt.norm(dim=1).clamp(min=1e-12)
+            out[offset] = (gain, float(err.median()), float(rot.median()), float(cos.median()), float(ratio.median()))
     return out
 
 
 def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int = 4, seed: int = 0,
-        width: float = 1.0, window: int = 11, every: int = 100, depth_scale: float = 1.0, printer=print) -> list:
+        width: float = 1.0, window: int = 11, every: int = 100, depth_scale: float = 1.0, automask: bool = True,
+        printer=print) -> list:
     """Train PoseNet alone for ``steps``; rows (step, {offset: rotation_report tuple}) every ``every`` steps.
 
     ``depth_scale`` multiplies the true range and translation (the same scene, smaller): PoseNet's
@@ -85,8 +89,8 @@ def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int =
             model.eval()
             rep = rotation_report(model, images, contexts, T_all)
             rows.append((step, rep))
-            printer(f"{step:5d}  " + "  ".join(f"{o:+d}: gain {g:5.2f}  rot err {e:4.2f} / {r:4.2f} deg  cos t {c:5.3f}"
-                                            for o, (g, e, r, c) in rep.items()))
+            printer(f"{step:5d}  " + "  ".join(f"{o:+d}: gain {g:5.2f}  rot err {e:4.2f} / {r:4.2f} deg  cos t {c:5.3f}  |t| x{n:.3f}"
+                                            for o, (g, e, r, c, n) in rep.items()))
         if step == steps:
             break
         model.train()
@@ -96,7 +100,7 @@ def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int =
             Ts = [torch.cat([torch.cat([T[:, :3, :3], T_all[t, c, :3, 3:]], 2), T[:, 3:]], 1) for c, T in enumerate(Ts)]
         q = true.expand(batch, 3, H, W)
         loss = photometric(model, None, q, images[t], contexts[t], depth[t], torch.stack(Ts, 1), valid, seen,
-                           pitch, temperature, "template", window, "surface", None)
+                           pitch, temperature, "template", window, "surface", None, automask=automask)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -114,6 +118,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, nargs=2, default=[64, 96], metavar=("H", "W"))
     ap.add_argument("--camera", default="fisheye", choices=("fisheye", "catadioptric", "pinhole"))
     ap.add_argument("--pan", type=float, default=8.0, help="look-around yaw amplitude (deg); nod = 3/8 of it")
+    ap.add_argument("--no-automask", action="store_true", help="every pixel counts (default: monodepth2's auto-masking, as in training)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--data", default=None, help="where the drive is rendered (default data/synthetic/bench_<camera>_<H>x<W>_t60_pan<p>)")
     args = ap.parse_args(argv)
@@ -122,8 +127,10 @@ def main(argv=None) -> int:
     spec = dict(SPEC, camera=args.camera, size=[H, W], pan_deg=args.pan, nod_deg=args.pan * 3 / 8)
     root = Path(args.data or f"data/synthetic/bench_{args.camera}_{H}x{W}_t60_pan{args.pan:g}")
     generate_synthetic(root, spec)
-    print(f"{args.camera} {H}x{W}, pan {args.pan:g} deg, given {args.given}, lr {args.lr:g}, depth scale {args.depth_scale:g}")
-    run(load(root / "train"), args.steps, args.given, args.lr, every=args.every, depth_scale=args.depth_scale)
+    print(f"{args.camera} {H}x{W}, pan {args.pan:g} deg, given {args.given}, lr {args.lr:g}, depth scale {args.depth_scale:g}, "
+          f"auto-masking {'off' if args.no_automask else 'on'}")
+    run(load(root / "train"), args.steps, args.given, args.lr, every=args.every, depth_scale=args.depth_scale,
+        automask=not args.no_automask)
     return 0
 
 
