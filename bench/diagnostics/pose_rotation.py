@@ -10,7 +10,7 @@ one (with ``--given translation`` these are of PoseNet's own, unused translation
     python bench/diagnostics/pose_rotation.py --steps 600                      # 64x96 fisheye drive
     python bench/diagnostics/pose_rotation.py --steps 600 --given translation
     python bench/diagnostics/pose_rotation.py --steps 600 --depth-scale 0.01   # the translation PoseNet starts at
-    python bench/diagnostics/pose_rotation.py --steps 600 --size 128 192       # twice the resolution
+    python bench/diagnostics/pose_rotation.py --steps 400 --depth-scale 0.01 --no-automask [--pose-net split]
 
 The question behind it (docs/learning_the_ray_surface.md, "The rotation is what the paper's decoder
 misses"): in joint training no model here learns the +-8 deg look-around's rotation (a frame turns
@@ -62,7 +62,7 @@ def rotation_report(model, images, contexts, T_true) -> dict:
 
 def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int = 4, seed: int = 0,
         width: float = 1.0, window: int = 11, every: int = 100, depth_scale: float = 1.0, automask: bool = True,
-        printer=print) -> list:
+        pose_net: str | None = None, printer=print) -> list:
     """Train PoseNet alone for ``steps``; rows (step, {offset: rotation_report tuple}) every ``every`` steps.
 
     ``depth_scale`` multiplies the true range and translation (the same scene, smaller): PoseNet's
@@ -78,8 +78,9 @@ def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int =
     H, W = images.shape[-2:]
     torch.manual_seed(seed)
     model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "camera": meta["camera"],
-                      "pose_order": "temporal"})
-    opt = torch.optim.Adam(model.pose_net.parameters(), lr=lr)
+                      "pose_order": "temporal", "pose_net": pose_net})
+    nets = [model.pose_net] + ([model.rot_net] if model.rot_net is not None else [])
+    opt = torch.optim.Adam([p for net in nets for p in net.parameters()], lr=lr)
     seen = (depth > 0).any(0, keepdim=True) & valid
     pitch = float(projection.angular_pitch(true, seen).nanmedian())
     temperature = projection.temperature_for_width(width * pitch)
@@ -118,6 +119,8 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, nargs=2, default=[64, 96], metavar=("H", "W"))
     ap.add_argument("--camera", default="fisheye", choices=("fisheye", "catadioptric", "pinhole"))
     ap.add_argument("--pan", type=float, default=8.0, help="look-around yaw amplitude (deg); nod = 3/8 of it")
+    ap.add_argument("--pose-net", default=None, choices=["split"],
+                    help="model.pose_net: split = the rotation from a second PoseNet (default: one network)")
     ap.add_argument("--no-automask", action="store_true", help="every pixel counts (default: monodepth2's auto-masking, as in training)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--data", default=None, help="where the drive is rendered (default data/synthetic/bench_<camera>_<H>x<W>_t60_pan<p>)")
@@ -128,9 +131,9 @@ def main(argv=None) -> int:
     root = Path(args.data or f"data/synthetic/bench_{args.camera}_{H}x{W}_t60_pan{args.pan:g}")
     generate_synthetic(root, spec)
     print(f"{args.camera} {H}x{W}, pan {args.pan:g} deg, given {args.given}, lr {args.lr:g}, depth scale {args.depth_scale:g}, "
-          f"auto-masking {'off' if args.no_automask else 'on'}")
+          f"auto-masking {'off' if args.no_automask else 'on'}, pose net {args.pose_net or 'one'}")
     run(load(root / "train"), args.steps, args.given, args.lr, every=args.every, depth_scale=args.depth_scale,
-        automask=not args.no_automask)
+        automask=not args.no_automask, pose_net=args.pose_net)
     return 0
 
 
