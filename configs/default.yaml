@@ -55,8 +55,9 @@ model:
   pose_init: null        # null: PoseNet's output conv random (Zhou et al.); zero: it starts at zero, no motion, so the
                          # translation's direction comes from the first gradients, not from a random initial output
   pose_net: null         # null: one PoseNet for rotation and translation (Zhou et al., the paper); split (experimental):
-                         # the rotation from a second PoseNet of the same design (docs, "The rotation is what the
-                         # paper's decoder misses": a shared network learns the translation and not the turn)
+                         # the rotation from a second PoseNet of the same design (docs, "The pose network's rotation
+                         # and the paper's decoder": it learns the turn in bench/diagnostics/pose_rotation.py, not in
+                         # joint training)
   num_scales: 1          # multi-scale depth outputs in the loss (monodepth2 uses 4; 1 is ~2x faster)
   pretrained: false      # ImageNet ResNet18 weights (need the torchvision cache or a network)
   ray_residual: decoder  # nrs_known / nrs_dummy: decoder = per-frame tanh residual from the ray decoder (the paper);

@@ -384,7 +384,8 @@ class NRSModel(nn.Module):
             init_depth=self.init_depth)
         self.pose_net = PoseNet(zero_init=pose_init == "zero")
         # model.pose_net: split (experimental): the rotation from a second PoseNet of the same design, the
-        # translation from the first; a shared network learns the translation and not the turn (docs, session 35)
+        # translation from the first (it learns the turn where a shared network does not in
+        # bench/diagnostics/pose_rotation.py, not in joint training: docs, session 35)
         self.rot_net = PoseNet(zero_init=pose_init == "zero") if pose_net == "split" else None
         self.register_buffer("lambda_r", torch.tensor(1.0))
         self.known = None  # (fx, fy, cx, cy) floats of a known pinhole

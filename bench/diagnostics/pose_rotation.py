@@ -12,8 +12,8 @@ one (with ``--given translation`` these are of PoseNet's own, unused translation
     python bench/diagnostics/pose_rotation.py --steps 600 --depth-scale 0.01   # the translation PoseNet starts at
     python bench/diagnostics/pose_rotation.py --steps 400 --depth-scale 0.01 --no-automask [--pose-net split]
 
-The question behind it (docs/learning_the_ray_surface.md, "The rotation is what the paper's decoder
-misses"): in joint training no model here learns the +-8 deg look-around's rotation (a frame turns
+The question behind it (docs/learning_the_ray_surface.md, "The pose network's rotation and the
+paper's decoder"): in joint training no model here learns the +-8 deg look-around's rotation (a frame turns
 by a median 0.75 deg, ~0.4 pixel of the 64x96 fisheye), and with the true rotation the paper's decoder
 learns the fisheye (38.6 -> 13.7 deg). Whether the pose network cannot see the turn at this
 resolution or the learned depth explains it away decides where a fix belongs.
@@ -22,7 +22,8 @@ Measured (the 60-frame drive, seed 0; docs, same section): handed the translatio
 the rotation by step 100 (gain 0.99, error 0.16 of 0.93 deg). Learning both, it does not: metric
 scene, gain -0.34 and error 5.72 deg at step 800 (its translation x0.10 of the true length); scene
 x0.01 without auto-masking, translation right (cosine 0.999) and gain 0.03 at step 400, the
-symptom of joint training. With ``--pose-net split`` in that setting: gain 0.84, error 0.30 deg at 400.
+symptom of joint training. With ``--pose-net split`` in that setting: gain 0.84, error 0.30 deg at 400
+(in joint training the split network's gain stays at 0.01-0.06).
 """
 
 from __future__ import annotations
