@@ -661,14 +661,14 @@ class NRSModel(nn.Module):
         if len(offsets) != C:
             raise ValueError(f"context_offsets: expected one offset per context ({C}), got {offsets}")
         Ts = [self.pose(net_input, net_contexts[:, c], offsets[c]) for c in range(C)]
-        if true_rotation is not None:
-            if tuple(true_rotation.shape) != (B, C, 3, 3):
-                raise ValueError(f"true_rotation: expected (B, C, 3, 3) = {(B, C, 3, 3)}, got {tuple(true_rotation.shape)}")
-            Ts = [poses._from_rt(true_rotation[:, c].to(T), T[:, :3, 3]) for c, T in enumerate(Ts)]
-        if true_translation is not None:
-            if tuple(true_translation.shape) != (B, C, 3):
-                raise ValueError(f"true_translation: expected (B, C, 3) = {(B, C, 3)}, got {tuple(true_translation.shape)}")
-            Ts = [poses._from_rt(T[:, :3, :3], true_translation[:, c].to(T)) for c, T in enumerate(Ts)]
+        for name, given, label, shape in (("true_rotation", true_rotation, "(B, C, 3, 3)", (B, C, 3, 3)),
+                                          ("true_translation", true_translation, "(B, C, 3)", (B, C, 3))):
+            if given is not None and tuple(given.shape) != shape:
+                raise ValueError(f"{name}: expected {label} = {shape}, got {tuple(given.shape)}")
+        if true_rotation is not None or true_translation is not None:
+            Ts = [poses._from_rt(T[:, :3, :3] if true_rotation is None else true_rotation[:, c].to(T),
+                                 T[:, :3, 3] if true_translation is None else true_translation[:, c].to(T))
+                  for c, T in enumerate(Ts)]
         # decoupled ray gradient (schedules.ray_temperature_pitches): depth and pose learn through a
         # projection onto the detached rays at the schedule's temperature; the rays learn through a
         # second projection of the detached points at the wider ray temperature

@@ -35,6 +35,11 @@ from nrs_lite.poses import rotation_angle_deg
 from nrs_lite.train import load_checkpoint
 
 
+def rotation_gain(pred: torch.Tensor, true: torch.Tensor) -> float:
+    """Least-squares slope of predicted on true axis-angle vectors (N,3): 1 = learned, 0 = none, < 0 = reversed."""
+    return float((pred * true).sum() / (true * true).sum().clamp(min=1e-12))
+
+
 @torch.no_grad()
 def pose_agreement(model, dataset: SequenceDataset, offsets, every: int = 1) -> dict:
     """{offset: (median cosine of the translations, share with cosine < 0, median rotation error deg,
@@ -60,9 +65,8 @@ def pose_agreement(model, dataset: SequenceDataset, offsets, every: int = 1) -> 
     for o in offsets:
         c = torch.tensor(cos[o])
         pred, true = torch.stack(axis[o]).double().unbind(1)  # (N,3) each
-        gain = float((pred * true).sum() / (true * true).sum().clamp(min=1e-12))
         out[o] = (float(c.median()), float((c < 0).double().mean()),
-                  float(torch.tensor(rot_err[o]).median()), float(torch.tensor(rot_true[o]).median()), gain)
+                  float(torch.tensor(rot_err[o]).median()), float(torch.tensor(rot_true[o]).median()), rotation_gain(pred, true))
     return out
 
 

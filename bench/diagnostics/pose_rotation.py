@@ -36,11 +36,12 @@ import torch
 from kornia.geometry.conversions import rotation_matrix_to_axis_angle
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from pose_direction import rotation_gain  # noqa: E402
 from ray_learning import SPEC, load, photometric  # noqa: E402
 
-from nrs_lite import projection  # noqa: E402
+from nrs_lite import poses, projection  # noqa: E402
 from nrs_lite.model import NRSModel  # noqa: E402
-from nrs_lite.poses import rotation_angle_deg  # noqa: E402
 from nrs_lite.train import generate_synthetic  # noqa: E402
 
 GIVEN = ("nothing", "translation")
@@ -57,9 +58,9 @@ def rotation_report(model, images, contexts, T_true) -> dict:
             true = T_true[:, c].double()
             pred_v = rotation_matrix_to_axis_angle(T[:, :3, :3].float().contiguous()).double()
             true_v = rotation_matrix_to_axis_angle(true[:, :3, :3].float().contiguous()).double()
-            gain = float((pred_v * true_v).sum() / (true_v * true_v).sum().clamp(min=1e-12))
-            err = torch.tensor([rotation_angle_deg(a @ b.T) for a, b in zip(T[:, :3, :3], true[:, :3, :3])])
-            rot = torch.tensor([rotation_angle_deg(b) for b in true[:, :3, :3]])
+            gain = rotation_gain(pred_v, true_v)
+            err = torch.tensor([poses.rotation_angle_deg(a @ b.T) for a, b in zip(T[:, :3, :3], true[:, :3, :3])])
+            rot = torch.tensor([poses.rotation_angle_deg(b) for b in true[:, :3, :3]])
             t, tt = T[:, :3, 3], true[:, :3, 3]
             cos = (t * tt).sum(1) / (t.norm(dim=1) * tt.norm(dim=1)).clamp(min=1e-12)
             ratio = t.norm(dim=1) / tt.norm(dim=1).clamp(min=1e-12)
@@ -105,7 +106,7 @@ def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int =
         t = torch.randint(0, images.shape[0], (batch,))
         Ts = [model.pose(images[t], contexts[t, c], o) for c, o in enumerate(OFFSETS)]
         if given == "translation":
-            Ts = [torch.cat([torch.cat([T[:, :3, :3], T_all[t, c, :3, 3:]], 2), T[:, 3:]], 1) for c, T in enumerate(Ts)]
+            Ts = [poses._from_rt(T[:, :3, :3], T_all[t, c, :3, 3]) for c, T in enumerate(Ts)]
         q = true.expand(batch, 3, H, W)
         loss = photometric(model, None, q, images[t], contexts[t], depth[t], torch.stack(Ts, 1), valid, seen,
                            pitch, temperature, "template", window, "surface", None, automask=automask)
