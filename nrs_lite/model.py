@@ -289,7 +289,8 @@ class NRSModel(nn.Module):
     2018, see :meth:`forward`; ``normalized_depth``: normalise to a mean inverse depth of 1/this instead),
     ``depth_level_weight`` (a weight on each image's squared log mean inverse depth off that of
     ``init_depth``, or of sqrt(min * max)), ``init_depth`` (the untrained depth, :class:`DepthRayNet`),
-    ``pose_init`` (``zero``: :class:`PoseNet` starts with no motion), and, filled in from the data
+    ``pose_init`` (``zero``: :class:`PoseNet` starts with no motion), ``pose_rotation_scale`` (null: the
+    angles scaled by 0.01 like the translation, Zhou et al.; else this scale on the angles), and, filled in from the data
     by the trainer, ``camera`` (the meta.json camera dict or None). ``true_rays``/``true_valid``
     (3,H,W)/(1,H,W) are needed by ``oracle`` without an analytic camera; they are stored as
     buffers so a checkpoint is self-contained.
@@ -345,6 +346,10 @@ class NRSModel(nn.Module):
         pose_net = self.config.get("pose_net")
         if pose_net not in (None, "split"):
             raise ConfigError(f"model.pose_net: expected null or 'split', got {pose_net!r}")
+        rotation_scale = self.config.get("pose_rotation_scale")
+        if rotation_scale is not None and (isinstance(rotation_scale, bool) or not isinstance(
+                rotation_scale, (int, float)) or rotation_scale <= 0):
+            raise ConfigError(f"model.pose_rotation_scale: expected null or a scale > 0, got {rotation_scale!r}")
         self.mask_candidates = self.config.get("mask_candidates", True)
         if not isinstance(self.mask_candidates, bool) and self.mask_candidates != "match":
             raise ConfigError(f"model.mask_candidates: expected true, false or 'match', got {self.mask_candidates!r}")
@@ -382,11 +387,11 @@ class NRSModel(nn.Module):
             num_scales=int(self.config.get("num_scales", 1)), ray_surface=learned and residual == "decoder",
             intrinsics=mode == "pinhole_learned", pretrained=bool(self.config.get("pretrained", False)),
             init_depth=self.init_depth)
-        self.pose_net = PoseNet(zero_init=pose_init == "zero")
+        self.pose_net = PoseNet(zero_init=pose_init == "zero", rotation_scale=rotation_scale)
         # model.pose_net: split (experimental): the rotation from a second PoseNet of the same design, the
         # translation from the first (it learns the turn where a shared network does not in
         # bench/diagnostics/pose_rotation.py, not in joint training: docs, session 35)
-        self.rot_net = PoseNet(zero_init=pose_init == "zero") if pose_net == "split" else None
+        self.rot_net = PoseNet(zero_init=pose_init == "zero", rotation_scale=rotation_scale) if pose_net == "split" else None
         self.register_buffer("lambda_r", torch.tensor(1.0))
         self.known = None  # (fx, fy, cx, cy) floats of a known pinhole
         if mode in ("pinhole_known", "template_known", "nrs_known"):

@@ -233,9 +233,15 @@ class PoseNet(nn.Module):
     predicts no motion, as a spatial transformer's localisation net starts at the identity, so the
     translation's direction comes from the loss's first gradients instead of the random initial
     output (which can point backwards, docs/learning_the_ray_surface.md).
+
+    ``rotation_scale`` (default: ``scale``) scales the three angles on their own. With Adam a raw output
+    moves by about the learning rate a step whatever its gradient, so the scale sets how fast each part
+    of the pose can change: x10 on the angles lets the network learn a 0.75-degree turn next to the
+    translation, which at the shared 0.01 it leaves out (bench/diagnostics/pose_rotation.py; docs,
+    "The rotation's output scale").
     """
 
-    def __init__(self, scale: float = 0.01, zero_init: bool = False):
+    def __init__(self, scale: float = 0.01, zero_init: bool = False, rotation_scale: float | None = None):
         super().__init__()
         planes = (16, 32, 64, 128, 256, 256, 256)
         kernels = (7, 5, 3, 3, 3, 3, 3)
@@ -250,6 +256,7 @@ class PoseNet(nn.Module):
             nn.init.zeros_(self.pred.weight)
             nn.init.zeros_(self.pred.bias)
         self.scale = scale
+        self.rotation_scale = scale if rotation_scale is None else rotation_scale
 
     def forward(self, target: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         check_image(target, "target", multiple=1)
@@ -258,4 +265,5 @@ class PoseNet(nn.Module):
             raise ValueError(f"PoseNet: target and context must have the same shape, got "
                              f"{tuple(target.shape)} and {tuple(context.shape)}")
         x = torch.cat([target, context], dim=1) - _MEAN
-        return self.scale * self.pred(self.convs(x)).mean(dim=(2, 3))
+        out = self.pred(self.convs(x)).mean(dim=(2, 3))
+        return torch.cat([self.scale * out[:, :3], self.rotation_scale * out[:, 3:]], dim=1)

@@ -178,7 +178,7 @@ def test_experimental_options_default_to_null_so_finished_rows_keep_their_hash()
     # unset (a non-null default would retrain every finished row on the next `reproduce`)
     cfg = train.load_config(None, {}, fast=False)
     later = {"model": ("ray_grid_symmetry", "window_center", "ray_radial_knots", "ray_radial_center", "ray_radial_projection",
-                       "template_center", "pose_net"),
+                       "template_center", "pose_net", "pose_rotation_scale"),
              "train": ("lr_decay_at", "lr_decay_factor", "ray_lr_decay_at", "true_rotation",
                        "true_translation"),
              "schedules": ("ray_temperature_pitches", "surface_centers_from", "mask_match_from", "radial_analytic_from")}

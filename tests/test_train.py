@@ -1304,3 +1304,23 @@ def test_split_pose_net_takes_the_rotation_from_its_own_network_and_both_learn()
     assert NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64}).rot_net is None
     with pytest.raises(ModelConfigError, match="model.pose_net: expected null or 'split', got 'two'"):
         NRSModel({"camera_mode": "pinhole_dummy", "height": 32, "width": 64, "pose_net": "two"})
+
+
+def test_pose_rotation_scale_scales_only_posenets_angles_and_rejects_bad_values():
+    # model.pose_rotation_scale (experimental): the angles get their own output scale, the translation keeps
+    # 0.01 (Zhou et al.); same weights, so the angles are exactly x10 at 0.1 and the translation unchanged
+    torch.manual_seed(0)
+    a, b = torch.rand(2, 3, 32, 64), torch.rand(2, 3, 32, 64)
+    cfg = {"camera_mode": "pinhole_dummy", "height": 32, "width": 64}
+    plain, scaled = NRSModel(cfg).eval(), NRSModel({**cfg, "pose_rotation_scale": 0.1}).eval()
+    scaled.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        v, w = plain.pose_net(a, b), scaled.pose_net(a, b)
+    assert torch.equal(w[:, :3], v[:, :3])
+    assert torch.allclose(w[:, 3:], 10 * v[:, 3:], rtol=1e-5, atol=1e-9) and v[:, 3:].abs().min() > 0
+    split = NRSModel({**cfg, "pose_rotation_scale": 0.1, "pose_net": "split"})
+    assert split.rot_net.rotation_scale == 0.1 and split.pose_net.rotation_scale == 0.1
+    for bad, shown in ((0, "0"), (-0.1, "-0.1"), (True, "True"), ("big", "'big'")):
+        with pytest.raises(ValueError, match=f"model.pose_rotation_scale: expected null or a scale > 0, got {shown}"):
+            NRSModel({**cfg, "pose_rotation_scale": bad})
+    assert load_config(None, fast=False)["model"]["pose_rotation_scale"] is None
