@@ -236,9 +236,11 @@ class PoseNet(nn.Module):
 
     ``rotation_scale`` (default: ``scale``) scales the three angles on their own. With Adam a raw output
     moves by about the learning rate a step whatever its gradient, so the scale sets how fast each part
-    of the pose can change: x10 on the angles lets the network learn a 0.75-degree turn next to the
-    translation, which at the shared 0.01 it leaves out (bench/diagnostics/pose_rotation.py; docs,
-    "The rotation's output scale").
+    of the pose can change. The angles' output weights start divided by ``rotation_scale / scale``, so
+    the untrained network predicts the same turn as at the shared scale (a random initial turn x10
+    larger is one that depth at infinity explains: docs, "The rotation's output scale"). x10 on the
+    angles lets the network learn a 0.75-degree turn next to the translation, which at the shared 0.01
+    it leaves out (bench/diagnostics/pose_rotation.py).
     """
 
     def __init__(self, scale: float = 0.01, zero_init: bool = False, rotation_scale: float | None = None):
@@ -252,11 +254,15 @@ class PoseNet(nn.Module):
             cin = cout
         self.convs = nn.Sequential(*layers)
         self.pred = nn.Conv2d(cin, 6, kernel_size=1)
-        if zero_init:
-            nn.init.zeros_(self.pred.weight)
-            nn.init.zeros_(self.pred.bias)
         self.scale = scale
         self.rotation_scale = scale if rotation_scale is None else rotation_scale
+        with torch.no_grad():
+            if zero_init:
+                nn.init.zeros_(self.pred.weight)
+                nn.init.zeros_(self.pred.bias)
+            else:  # the same initial angles as at the shared scale: only how fast they learn changes
+                self.pred.weight[3:] *= scale / self.rotation_scale
+                self.pred.bias[3:] *= scale / self.rotation_scale
 
     def forward(self, target: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         check_image(target, "target", multiple=1)

@@ -1318,6 +1318,12 @@ def test_pose_rotation_scale_scales_only_posenets_angles_and_rejects_bad_values(
         v, w = plain.pose_net(a, b), scaled.pose_net(a, b)
     assert torch.equal(w[:, :3], v[:, :3])
     assert torch.allclose(w[:, 3:], 10 * v[:, 3:], rtol=1e-5, atol=1e-9) and v[:, 3:].abs().min() > 0
+    torch.manual_seed(1)
+    fresh = NRSModel({**cfg, "pose_rotation_scale": 0.1}).eval()
+    torch.manual_seed(1)
+    default = NRSModel(cfg).eval()
+    with torch.no_grad():  # untrained, it predicts the default's motion: the random turn is not x10
+        assert torch.allclose(fresh.pose_net(a, b), default.pose_net(a, b), rtol=1e-5, atol=1e-9)
     split = NRSModel({**cfg, "pose_rotation_scale": 0.1, "pose_net": "split"})
     assert split.rot_net.rotation_scale == 0.1 and split.pose_net.rotation_scale == 0.1
     for bad, shown in ((0, "0"), (-0.1, "-0.1"), (True, "True"), ("big", "'big'")):

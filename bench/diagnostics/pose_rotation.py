@@ -70,7 +70,7 @@ def rotation_report(model, images, contexts, T_true) -> dict:
 
 def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int = 4, seed: int = 0,
         width: float = 1.0, window: int = 11, every: int = 100, depth_scale: float = 1.0, automask: bool = True,
-        pose_net: str | None = None, printer=print) -> list:
+        pose_net: str | None = None, rotation_scale: float | None = None, printer=print) -> list:
     """Train PoseNet alone for ``steps``; rows (step, {offset: rotation_report tuple}) every ``every`` steps.
 
     ``depth_scale`` multiplies the true range and translation (the same scene, smaller): PoseNet's
@@ -86,7 +86,8 @@ def run(data, steps: int, given: str = "nothing", lr: float = 2e-4, batch: int =
     H, W = images.shape[-2:]
     torch.manual_seed(seed)
     model = NRSModel({"camera_mode": "nrs_dummy", "height": H, "width": W, "camera": meta["camera"],
-                      "pose_order": "temporal", "pose_net": pose_net})
+                      "pose_order": "temporal", "pose_net": pose_net,
+                      "pose_rotation_scale": rotation_scale})
     nets = [model.pose_net] + ([model.rot_net] if model.rot_net is not None else [])
     opt = torch.optim.Adam([p for net in nets for p in net.parameters()], lr=lr)
     seen = (depth > 0).any(0, keepdim=True) & valid
@@ -129,6 +130,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pan", type=float, default=8.0, help="look-around yaw amplitude (deg); nod = 3/8 of it")
     ap.add_argument("--pose-net", default=None, choices=["split"],
                     help="model.pose_net: split = the rotation from a second PoseNet (default: one network)")
+    ap.add_argument("--rotation-scale", type=float, default=None,
+                    help="model.pose_rotation_scale: the output scale of PoseNet's angles (default: 0.01, the translation's)")
     ap.add_argument("--no-automask", action="store_true", help="every pixel counts (default: monodepth2's auto-masking, as in training)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--data", default=None, help="where the drive is rendered (default data/synthetic/bench_<camera>_<H>x<W>_t60_pan<p>)")
@@ -139,9 +142,10 @@ def main(argv=None) -> int:
     root = Path(args.data or f"data/synthetic/bench_{args.camera}_{H}x{W}_t60_pan{args.pan:g}")
     generate_synthetic(root, spec)
     print(f"{args.camera} {H}x{W}, pan {args.pan:g} deg, given {args.given}, lr {args.lr:g}, depth scale {args.depth_scale:g}, "
-          f"auto-masking {'off' if args.no_automask else 'on'}, pose net {args.pose_net or 'one'}")
+          f"auto-masking {'off' if args.no_automask else 'on'}, pose net {args.pose_net or 'one'}, "
+          f"rotation scale {args.rotation_scale or 0.01:g}")
     run(load(root / "train"), args.steps, args.given, args.lr, every=args.every, depth_scale=args.depth_scale,
-        automask=not args.no_automask, pose_net=args.pose_net)
+        automask=not args.no_automask, pose_net=args.pose_net, rotation_scale=args.rotation_scale)
     return 0
 
 
