@@ -238,9 +238,9 @@ class PoseNet(nn.Module):
     moves by about the learning rate a step whatever its gradient, so the scale sets how fast each part
     of the pose can change. The angles' output weights start divided by ``rotation_scale / scale``, so
     the untrained network predicts the same turn as at the shared scale (a random initial turn x10
-    larger is one that depth at infinity explains: docs, "The rotation's output scale"). x10 on the
-    angles lets the network learn a 0.75-degree turn next to the translation, which at the shared 0.01
-    it leaves out (bench/diagnostics/pose_rotation.py).
+    larger is one that depth at infinity explains: the first version collapsed depth). Experimental:
+    at x10 the decoder row's rays come closer to the fisheye and depth does not improve (docs,
+    "The rotation's output scale").
     """
 
     def __init__(self, scale: float = 0.01, zero_init: bool = False, rotation_scale: float | None = None):

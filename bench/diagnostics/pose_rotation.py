@@ -11,6 +11,7 @@ one (with ``--given translation`` these are of PoseNet's own, unused translation
     python bench/diagnostics/pose_rotation.py --steps 600 --given translation
     python bench/diagnostics/pose_rotation.py --steps 600 --depth-scale 0.01   # the translation PoseNet starts at
     python bench/diagnostics/pose_rotation.py --steps 400 --depth-scale 0.01 --no-automask [--pose-net split]
+    python bench/diagnostics/pose_rotation.py --steps 400 --depth-scale 0.01 --rotation-scale 0.1 [--no-automask]
 
 The question behind it (docs/learning_the_ray_surface.md, "The pose network's rotation and the
 paper's decoder"): in joint training no model here learns the +-8 deg look-around's rotation (a frame turns
@@ -23,7 +24,10 @@ the rotation by step 100 (gain 0.99, error 0.16 of 0.93 deg). Learning both, it 
 scene, gain -0.34 and error 5.72 deg at step 800 (its translation x0.10 of the true length); scene
 x0.01 without auto-masking, translation right (cosine 0.999) and gain 0.03 at step 400, the
 symptom of joint training. With ``--pose-net split`` in that setting: gain 0.84, error 0.30 deg at 400
-(in joint training the split network's gain stays at 0.01-0.06).
+(in joint training the split network's gain stays at 0.01-0.06). ``--rotation-scale 0.1``
+(``model.pose_rotation_scale``, the angles x10 from the same initial turn), scene x0.01: gain 0.71 at
+step 400 with auto-masking (0.60 at the shared scale), 0.10 without (0.03); docs, "The rotation's
+output scale".
 """
 
 from __future__ import annotations
