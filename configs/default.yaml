@@ -60,7 +60,7 @@ model:
                          # joint training)
   pose_rotation_scale: null  # experimental: the output scale of PoseNet's three angles; null = 0.01, the translation's
                          # (Zhou et al.); 0.1: the angles learn ~x10 faster from the same initial turn (docs, "The
-                         # rotation's output scale": the decoder's rays 22 deg instead of 26-31, depth unchanged)
+                         # rotation's output scale": the decoder's rays 22-25 deg instead of 26-35)
   num_scales: 1          # multi-scale depth outputs in the loss (monodepth2 uses 4; 1 is ~2x faster)
   pretrained: false      # ImageNet ResNet18 weights (need the torchvision cache or a network)
   ray_residual: decoder  # nrs_known / nrs_dummy: decoder = per-frame tanh residual from the ray decoder (the paper);

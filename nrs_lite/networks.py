@@ -239,8 +239,9 @@ class PoseNet(nn.Module):
     of the pose can change. The angles' output weights start divided by ``rotation_scale / scale``, so
     the untrained network predicts the same turn as at the shared scale (a random initial turn x10
     larger is one that depth at infinity explains: the first version collapsed depth). Experimental:
-    at x10 the decoder row's rays come closer to the fisheye and depth does not improve (docs,
-    "The rotation's output scale").
+    at x10 the decoder row's rays come closer to the fisheye (22-25 against 26-35 degrees) and the
+    turn learned on the training drive is not carried to a held-out one (docs, "The rotation's
+    output scale").
     """
 
     def __init__(self, scale: float = 0.01, zero_init: bool = False, rotation_scale: float | None = None):
