@@ -234,9 +234,9 @@ class PoseNet(nn.Module):
     translation's direction comes from the loss's first gradients instead of the random initial
     output (which can point backwards, docs/learning_the_ray_surface.md).
 
-    ``rotation_scale`` (default: ``scale``) scales the three angles on their own. With Adam a raw output
-    moves by about the learning rate a step whatever its gradient, so the scale sets how fast each part
-    of the pose can change. The angles' output weights start divided by ``rotation_scale / scale``, so
+    ``rotation_scale`` (default: ``scale``) scales the three angles on their own. With Adam each weight
+    moves by about the learning rate a step whatever the size of its gradient, so an output's scale also
+    sets how fast that part of the pose can change. The angles' output weights start divided by ``rotation_scale / scale``, so
     the untrained network predicts the same turn as at the shared scale (a random initial turn x10
     larger is one that depth at infinity explains: the first version collapsed depth). Experimental:
     at x10 the decoder row's rays come closer to the fisheye (22-25 against 26-35 degrees) and the
