@@ -236,9 +236,10 @@ class PoseNet(nn.Module):
 
     ``rotation_scale`` (default: ``scale``) scales the three angles on their own. With Adam each weight
     moves by about the learning rate a step whatever the size of its gradient, so an output's scale also
-    sets how fast that part of the pose can change. The angles' output weights start divided by ``rotation_scale / scale``, so
-    the untrained network predicts the same turn as at the shared scale (a random initial turn x10
-    larger is one that depth at infinity explains: the first version collapsed depth). Experimental:
+    sets how fast that part of the pose can change. The angles' output weights start divided by
+    ``rotation_scale / scale``, so the untrained network predicts the same turn as at the shared scale
+    (a random initial turn x10 larger is one that depth at infinity explains: the first version
+    collapsed depth). Experimental:
     at x10 the decoder row's rays come closer to the fisheye (22-25 against 26-35 degrees) and the
     turn learned on the training drive is not carried to a held-out one (docs, "The rotation's
     output scale").
