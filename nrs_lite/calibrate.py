@@ -38,6 +38,7 @@ import torch
 import torch.nn.functional as F
 
 from nrs_lite import cameras
+from nrs_lite.checks import is_int, is_number
 
 __all__ = [
     "MODELS",
@@ -324,7 +325,7 @@ def fit_correspondences(model, pixels, rays, height, width, init=None, iters=100
         raise ValueError(f"expected model one of {sorted(MODELS)}, got {model!r}")
     if objective not in ("reprojection", "angle"):
         raise ValueError(f"expected objective 'reprojection' or 'angle', got {objective!r}")
-    if isinstance(iters, bool) or not isinstance(iters, int) or iters < 1:
+    if not is_int(iters) or iters < 1:
         raise ValueError(f"expected iters to be a positive int, got {iters!r}")
     uv, q = _check_pairs(pixels, rays)
     cameras._check_size(height, width)
@@ -439,7 +440,7 @@ def central_fit(origins, directions, mask=None, depth=10.0):
     if isinstance(depth, torch.Tensor):
         cameras.check_map(depth, "depth", 1, batch=B, size=(H, W))
         rng = depth.detach().double().to(d.device).expand(B, 1, H, W)
-    elif isinstance(depth, (int, float)) and not isinstance(depth, bool):
+    elif is_number(depth):
         rng = torch.full((B, 1, H, W), float(depth), dtype=torch.float64, device=d.device)
     else:
         raise TypeError(f"expected depth to be a float or a (B,1,H,W) range map, got {type(depth).__name__}")

@@ -27,6 +27,8 @@ from typing import Any
 
 import torch
 
+from nrs_lite.checks import is_int, is_number
+
 __all__ = [
     "Camera",
     "Pinhole",
@@ -74,7 +76,7 @@ def unit(x: torch.Tensor, dim: int = 1, eps: float = 1e-12) -> torch.Tensor:
 
 def _check_size(height, width) -> tuple[int, int]:
     for name, value in (("height", height), ("width", width)):
-        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        if not is_int(value) or value <= 0:
             raise ValueError(f"expected {name} to be a positive int, got {value!r}")
     return int(height), int(width)
 
@@ -107,7 +109,7 @@ def _param_tensors(params: dict, dtype=None, device=None) -> tuple[dict, int, to
     """Turn floats / (B,) tensors into tensors (B,) of one dtype and device, broadcasting B."""
     tensors = {k: v for k, v in params.items() if isinstance(v, torch.Tensor)}
     for k, v in params.items():
-        if not isinstance(v, (torch.Tensor, int, float)) or isinstance(v, bool):
+        if not (isinstance(v, torch.Tensor) or is_number(v)):
             raise TypeError(f"expected parameter {k} to be a float or a tensor (B,), got {type(v).__name__}")
     for k, v in tensors.items():
         if not v.is_floating_point():

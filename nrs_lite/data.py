@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from nrs_lite import cameras
+from nrs_lite.checks import is_int
 
 __all__ = ["SequenceDataset", "split_indices", "read_poses", "load_image"]
 
@@ -61,7 +62,7 @@ def split_indices(n: int, val_fraction: float = 0.1, seed: int = 0) -> tuple[lis
     Validation frames are drawn at random (``seed``); pass them as ``frames=`` to a dataset to
     evaluate on held-out frames (their context frames may be training frames, as in KITTI).
     """
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+    if not is_int(n) or n < 1:
         raise ValueError(f"expected n to be a positive int, got {n!r}")
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"expected val_fraction in [0, 1), got {val_fraction!r}")
@@ -166,7 +167,7 @@ class SequenceDataset(torch.utils.data.Dataset):
         if missing or not sequences:
             raise FileNotFoundError(f"expected sequence folders with meta.json in {root}, "
                                     f"got {sorted(found)} (asked for {list(sequences)})")
-        if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        if not is_int(stride) or stride < 1:
             raise ValueError(f"expected stride to be a positive int, got {stride!r}")
         context = tuple(int(c) for c in context)
         if 0 in context:

@@ -37,6 +37,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from nrs_lite import cameras, losses, projection, warp
+from nrs_lite.checks import is_int, is_number
 from nrs_lite.networks import DepthRayNet, PoseNet
 
 __all__ = ["CAMERA_MODES", "RAY_MODES", "ConfigError", "NRSModel", "RadialCamera", "RadialRays", "flip_rays", "flip_pose"]
@@ -112,7 +113,7 @@ class RadialRays(nn.Module):
     def __init__(self, fx: float, fy: float, cx: float, cy: float, height: int, width: int, knots: int = 16,
                  center: str = "learned"):
         super().__init__()
-        if isinstance(knots, bool) or not isinstance(knots, int) or knots < 2:
+        if not is_int(knots) or knots < 2:
             raise ConfigError(f"model.ray_radial_knots: expected an int >= 2, got {knots!r}")
         if center not in ("learned", "template"):
             raise ConfigError(f"model.ray_radial_center: expected 'learned' or 'template', got {center!r}")
@@ -329,16 +330,14 @@ class NRSModel(nn.Module):
         if self.depth_normalization not in (None, "mean_inverse"):
             raise ConfigError(f"model.depth_normalization: expected null or 'mean_inverse', got {self.depth_normalization!r}")
         init_depth = self.config.get("init_depth")
-        if init_depth is not None and (isinstance(init_depth, bool) or not isinstance(init_depth, (int, float))):
+        if init_depth is not None and not is_number(init_depth):
             raise ConfigError(f"model.init_depth: expected null or a depth in metres, got {init_depth!r}")
         self.init_depth = None if init_depth is None else float(init_depth)
         self.normalized_depth = self.config.get("normalized_depth")
-        if self.normalized_depth is not None and (isinstance(self.normalized_depth, bool) or not isinstance(
-                self.normalized_depth, (int, float)) or self.normalized_depth <= 0):
+        if self.normalized_depth is not None and (not is_number(self.normalized_depth) or self.normalized_depth <= 0):
             raise ConfigError(f"model.normalized_depth: expected null or a depth > 0 in metres, got {self.normalized_depth!r}")
         self.depth_level_weight = self.config.get("depth_level_weight")
-        if self.depth_level_weight is not None and (isinstance(self.depth_level_weight, bool) or not isinstance(
-                self.depth_level_weight, (int, float)) or self.depth_level_weight < 0):
+        if self.depth_level_weight is not None and (not is_number(self.depth_level_weight) or self.depth_level_weight < 0):
             raise ConfigError(f"model.depth_level_weight: expected null or a weight >= 0, got {self.depth_level_weight!r}")
         pose_init = self.config.get("pose_init")
         if pose_init not in (None, "zero"):
@@ -347,8 +346,7 @@ class NRSModel(nn.Module):
         if pose_net not in (None, "split"):
             raise ConfigError(f"model.pose_net: expected null or 'split', got {pose_net!r}")
         rotation_scale = self.config.get("pose_rotation_scale")
-        if rotation_scale is not None and (isinstance(rotation_scale, bool) or not isinstance(
-                rotation_scale, (int, float)) or rotation_scale <= 0):
+        if rotation_scale is not None and (not is_number(rotation_scale) or rotation_scale <= 0):
             raise ConfigError(f"model.pose_rotation_scale: expected null or a scale > 0, got {rotation_scale!r}")
         self.mask_candidates = self.config.get("mask_candidates", True)
         if not isinstance(self.mask_candidates, bool) and self.mask_candidates != "match":

@@ -58,6 +58,7 @@ import yaml
 import nrs_lite
 from nrs_lite import evaluate as evaluation
 from nrs_lite import metrics, train
+from nrs_lite.checks import is_int, is_number
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = ROOT / "configs" / "tables"
@@ -401,7 +402,7 @@ def aggregate(results: list[dict]) -> dict:
     out = {}
     for key in flats[0]:
         values = [f.get(key) for f in flats]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        if all(is_number(v) for v in values):
             out[key] = float(np.mean(values))
             out[f"{key}_std"] = float(np.std(values, ddof=1))
             out[f"{key}_median"] = float(np.median(values))
@@ -656,7 +657,7 @@ def _data_meta(cfg: dict) -> dict:
 def _fmt(v) -> str:
     if v is None:
         return "-"
-    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+    if is_int(v):
         return str(v)
     if isinstance(v, float):
         return f"{v:.3f}" if abs(v) >= 1e-3 or v == 0 else f"{v:.2e}"

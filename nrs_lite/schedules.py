@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from nrs_lite.checks import is_number
+
 __all__ = ["LinearRamp", "WindowSchedule", "CoarseSchedule", "TrainingSchedules", "COARSE_PITCH_RATIO", "SWITCHES"]
 
 #: angular pitch of the half-resolution ray surface (coarse association) over the full-resolution one
@@ -229,7 +231,7 @@ def ray_kernel_ramp(spec) -> dict:
     ramp.setdefault("end", ramp.get("start"))
     widths = (ramp.get("start"), ramp["end"])
     if set(ramp) - _RAY_KERNEL_KEYS or not all(
-            isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in widths):
+            is_number(w) and w > 0 for w in widths):
         raise ValueError(f"ray_temperature_pitches: expected null, a width > 0 or a dict of "
                          f"{sorted(_RAY_KERNEL_KEYS)} with widths > 0, got {spec!r}")
     return {k: float(v) for k, v in ramp.items()}

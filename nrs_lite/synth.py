@@ -43,6 +43,8 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from nrs_lite.checks import is_int
+
 __all__ = ["Scene", "urban_canyon", "drive", "render", "write_sequence", "write_preset", "value_noise", "fbm"]
 
 # material kinds
@@ -171,7 +173,7 @@ def urban_canyon(seed: int = 0, length: float = 700.0) -> Scene:
     trunk + ellipsoid crown) and parked cars (body + cabin boxes). Enough street for a drive of
     ~700 frames at 10 fps (see :func:`drive`).
     """
-    if isinstance(seed, bool) or not isinstance(seed, int):
+    if not is_int(seed):
         raise TypeError(f"expected seed to be an int, got {type(seed).__name__}")
     if not length >= 100:
         raise ValueError(f"expected length >= 100 m, got {length!r}")
@@ -321,7 +323,7 @@ def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0, pa
     the rays explains the flow with a suitably distorted depth; rotational flow does not depend on
     depth and pins the profile down.
     """
-    if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1:
+    if not is_int(n_frames) or n_frames < 1:
         raise ValueError(f"expected n_frames to be a positive int, got {n_frames!r}")
     if not fps > 0:
         raise ValueError(f"expected fps > 0, got {fps!r}")
@@ -813,7 +815,7 @@ def render(scene: Scene, rays: torch.Tensor, cam_to_world: torch.Tensor, origins
         _check(origins, "origins", 3)
         if origins.shape[2:] != rays.shape[2:]:
             raise ValueError(f"expected origins of spatial size {tuple(rays.shape[2:])}, got {tuple(origins.shape)}")
-    if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
+    if not is_int(supersample) or supersample < 1:
         raise ValueError(f"expected supersample to be a positive int, got {supersample!r}")
     sizes = {rays.shape[0], cam_to_world.shape[0]} | ({origins.shape[0]} if origins is not None else set())
     B = max(sizes)
@@ -936,7 +938,7 @@ def parse_size(size) -> tuple[int, int]:
             raise ValueError(f"expected size as 'HxW' (e.g. '96x128'), got {size!r}")
         size = tuple(int(p) for p in parts)
     if (not isinstance(size, (tuple, list)) or len(size) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 8 for v in size)):
+            or not all(is_int(v) and v >= 8 for v in size)):
         raise ValueError(f"expected size (H, W) of ints >= 8, got {size!r}")
     return int(size[0]), int(size[1])
 
@@ -962,7 +964,7 @@ def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 12
     from nrs_lite import zoo
 
     height, width = parse_size(size)
-    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+    if not is_int(frames) or frames < 1:
         raise ValueError(f"expected frames to be a positive int, got {frames!r}")
     root = Path(out)
     cam = zoo.make_camera(camera, height, width)

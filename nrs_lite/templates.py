@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from nrs_lite import cameras
+from nrs_lite.checks import is_int
 
 __all__ = ["pinhole_template", "template_from", "resample_rays", "save_template", "load_template"]
 
@@ -27,7 +28,7 @@ def pinhole_template(height: int, width: int, batch: int = 1, dtype=torch.float3
 
     The rays are the normalised points of a plane at unit z-depth, d K^-1 p~ (eq. 2).
     """
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch <= 0:
+    if not is_int(batch) or batch <= 0:
         raise ValueError(f"expected batch to be a positive int, got {batch!r}")
     cam = cameras.Pinhole(width / 2, height / 2, width / 2, height / 2, height, width, dtype=dtype, device=device)
     plane = cam.unproject(torch.ones(1, 1, height, width, dtype=dtype, device=device), z_depth=True)

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 import yaml
 
+from nrs_lite.checks import is_int, is_number
 from nrs_lite.model import CAMERA_MODES, RAY_MODES, ConfigError, NRSModel, flip_pose, flip_rays
 from nrs_lite.schedules import PITCH_OF, SWITCHES, TrainingSchedules, ray_kernel_ramp
 
@@ -143,23 +144,23 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
         raise ConfigError(f"model.camera_mode: expected one of {', '.join(CAMERA_MODES)}, got {mode!r}")
     tr = cfg["train"]
     for key in ("steps", "batch_size"):
-        if not isinstance(tr[key], int) or tr[key] < 1:
+        if not is_int(tr[key]) or tr[key] < 1:
             raise ConfigError(f"train.{key}: expected a positive integer, got {tr[key]!r}")
-    if not (isinstance(tr["lr"], (int, float)) and tr["lr"] > 0):
+    if not (is_number(tr["lr"]) and tr["lr"] > 0):
         raise ConfigError(f"train.lr: expected a positive number, got {tr['lr']!r}")
     scale = tr.get("ray_lr_scale", 1.0)
-    if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and scale > 0):
+    if not (is_number(scale) and scale > 0):
         raise ConfigError(f"train.ray_lr_scale: expected a positive number, got {scale!r}")
     factor = tr.get("lr_decay_factor")
     factor = 0.1 if factor is None else factor
     switches = [(f"schedules.{n}_from", cfg["schedules"].get(f"{n}_from")) for n in SWITCHES]
     for where, value in [("train.lr_decay_at", tr.get("lr_decay_at")), ("train.ray_lr_decay_at", tr.get("ray_lr_decay_at"))] + switches:
-        if value is not None and (isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value <= 1)):
+        if value is not None and not (is_number(value) and 0 <= value <= 1):
             raise ConfigError(f"{where}: expected null or a fraction of training in [0, 1], got {value!r}")
     start = tr.get("automask_from")
-    if start is not None and (isinstance(start, bool) or not isinstance(start, int) or start < 0):
+    if start is not None and (not is_int(start) or start < 0):
         raise ConfigError(f"train.automask_from: expected null or a step >= 0, got {start!r}")
-    if isinstance(factor, bool) or not (isinstance(factor, (int, float)) and factor > 0):
+    if not (is_number(factor) and factor > 0):
         raise ConfigError(f"train.lr_decay_factor: expected a positive number, got {factor!r}")
     pitch_of = (cfg["schedules"].get("temperature") or {}).get("pitch_of")
     if pitch_of is not None and pitch_of not in PITCH_OF:

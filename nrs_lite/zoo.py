@@ -49,6 +49,7 @@ import torch
 import torch.nn.functional as F
 
 from nrs_lite import cameras
+from nrs_lite.checks import is_int
 
 __all__ = ["CAMERAS", "ZooCamera", "make_camera", "capture", "refract"]
 
@@ -209,7 +210,7 @@ def make_camera(name: str, height: int, width: int) -> ZooCamera:
     if name not in CAMERAS:
         raise ValueError(f"expected camera name one of {CAMERAS}, got {name!r}")
     for label, v in (("height", height), ("width", width)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 8:
+        if not is_int(v) or v < 8:
             raise ValueError(f"expected {label} to be an int >= 8, got {v!r}")
     H, W = height, width
     if name == "pinhole":

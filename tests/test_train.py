@@ -17,6 +17,7 @@ import torch
 import yaml
 
 from nrs_lite import losses, poses, projection, warp
+from nrs_lite.checks import is_int, is_number
 from nrs_lite.model import CAMERA_MODES, NRSModel, flip_pose, flip_rays
 from nrs_lite.train import ConfigError, Trainer, flip_batch, generate_synthetic, load_checkpoint, load_config
 
@@ -308,6 +309,23 @@ def test_unknown_key_is_one_line():
     with pytest.raises(ConfigError) as info:
         load_config(None, ["train.stepz=3"], fast=False)
     assert "stepz" in _one_line(info.value)
+
+
+@pytest.mark.parametrize("key, value", [("train.steps", "true"), ("train.batch_size", "false"), ("train.lr", "true"),
+                                        ("train.ray_lr_scale", "true"), ("train.automask_from", "true"),
+                                        ("model.pose_rotation_scale", "true")])
+def test_a_flag_where_a_number_belongs_is_one_line(key, value, data, tmp_path):
+    # YAML's true is Python's True, an int: without nrs_lite.checks steps=true would train one step
+    with pytest.raises(ConfigError) as info:
+        Trainer(tiny(data, tmp_path / "f", **{key: yaml.safe_load(value)}))
+    msg = _one_line(info.value)
+    assert key in msg and ("True" in msg or "False" in msg)
+
+
+def test_number_predicates_take_numpy_numbers_and_refuse_bools():
+    assert is_int(3) and is_int(np.int64(3)) and not is_int(True) and not is_int(3.0) and not is_int("3")
+    assert is_number(0.5) and is_number(np.float32(0.5)) and is_number(2) and not is_number(False)
+    assert not is_number(None) and not is_number("0.5") and not is_number(torch.tensor(0.5))
 
 
 def test_overrides_read_numbers_as_numbers():
