@@ -21,6 +21,10 @@ data:
   #   val_frames: 24       # frames of the held-out drive (sequence "val", another part of the street)
   #   val_start: 300.0     # metres along the street where the held-out drive starts (training: 0)
   #   seed: 0              # scene seed
+  #   pan_deg: 0.0         # the camera looks around: yaw +-pan_deg, pitch +-nod_deg (nrs_lite.synth.drive)
+  #   nod_deg: 0.0
+  #   train_drives: 1      # drive the training street this many times, the look-around's phase shifted by
+  #                        # 360/N deg each time ("train", "train_1", ...: the same places, other turns)
   mask_from_data: true   # use the data's valid.npy (pixels that see the world, e.g. a mirror mask) in the loss
 
 augment:

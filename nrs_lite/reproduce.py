@@ -142,6 +142,9 @@ def data_folder(spec: dict, data_dir=DATA_DIR) -> Path:
     for key, tag in (("pan_deg", "pan"), ("nod_deg", "nod")):
         if float(spec.get(key, 0.0)):
             name += f"_{tag}{float(spec[key]):g}"
+    drives = spec.get("train_drives", 1)
+    if is_int(drives) and drives != 1:  # (a bad value is the trainer's one-line error)
+        name += f"_d{drives}"
     return Path(data_dir) / name
 
 

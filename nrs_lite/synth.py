@@ -308,7 +308,7 @@ def _rotation(yaw, pitch, roll):
 
 
 def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0, pan_deg: float = 0.0,
-          nod_deg: float = 0.0) -> torch.Tensor:
+          nod_deg: float = 0.0, look_phase_deg: float = 0.0) -> torch.Tensor:
     """Camera poses cam_to_world (N,4,4) float64 of a smooth drive along the street's right lane.
 
     Speed varies smoothly between ~5.5 and ~9 m/s; the car weaves gently inside its lane (two
@@ -321,7 +321,9 @@ def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0, pa
     from video: under pure forward translation every point moves along its epipolar line through
     the focus of expansion by an amount set by its unknown depth, so any monotone radial profile of
     the rays explains the flow with a suitably distorted depth; rotational flow does not depend on
-    depth and pins the profile down.
+    depth and pins the profile down. ``look_phase_deg`` shifts both oscillations' phase: drives with
+    the same seed and start then pass the same places with another look-around (another turn where
+    the street looks the same).
     """
     if not is_int(n_frames) or n_frames < 1:
         raise ValueError(f"expected n_frames to be a positive int, got {n_frames!r}")
@@ -344,9 +346,10 @@ def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0, pa
     dz = 1e-3
     yaw = torch.atan2(x_of(z + dz) - x_of(z - dz), torch.full_like(z, 2 * dz))
     yaw = yaw + 0.01 * torch.sin(2 * math.pi * t / 5.3 + ph[3])
-    yaw = yaw + math.radians(pan_deg) * torch.sin(2 * math.pi * t / 3.1 + ph[3])
+    look = math.radians(look_phase_deg)
+    yaw = yaw + math.radians(pan_deg) * torch.sin(2 * math.pi * t / 3.1 + ph[3] + look)
     pitch = 0.008 * torch.sin(2 * math.pi * t / 2.3 + ph[4]) + 0.004 * torch.sin(2 * math.pi * t / 0.9 + ph[5])
-    pitch = pitch + math.radians(nod_deg) * torch.sin(2 * math.pi * t / 2.3 + ph[5])
+    pitch = pitch + math.radians(nod_deg) * torch.sin(2 * math.pi * t / 2.3 + ph[5] + look)
     roll = 0.006 * torch.sin(2 * math.pi * t / 3.1 + ph[6])
     y = 0.01 * torch.sin(2 * math.pi * t / 1.3 + ph[7])
     T = torch.eye(4, dtype=torch.float64).repeat(n_frames, 1, 1)
@@ -945,7 +948,8 @@ def parse_size(size) -> tuple[int, int]:
 
 def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 128), seed: int = 0,
                    fps: float = 10.0, supersample: int = 2, start: float = 0.0, progress: bool = True,
-                   stop_after: int | None = None, pan_deg: float = 0.0, nod_deg: float = 0.0) -> Path:
+                   stop_after: int | None = None, pan_deg: float = 0.0, nod_deg: float = 0.0,
+                   look_phase_deg: float = 0.0) -> Path:
     """Render a drive through the street with a zoo camera into the on-disk sequence format.
 
     Writes ``out``/meta.json, rgb/NNNNNN.png, depth/NNNNNN.npy (float32 (H,W) range along the
@@ -956,8 +960,8 @@ def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 12
     temporary name and moved in place with os.replace, and the manifest is updated after each
     frame, so an interrupted run leaves no half-written file; a rerun keeps every frame whose
     checksum matches the manifest and renders the rest (also when ``frames`` grows: the drive's
-    first frames do not depend on its length). ``pan_deg``/``nod_deg``: the camera looks around
-    (see :func:`drive`). ``stop_after`` renders at most that
+    first frames do not depend on its length). ``pan_deg``/``nod_deg``/``look_phase_deg``: the camera
+    looks around (see :func:`drive`). ``stop_after`` renders at most that
     many new frames and returns (to simulate an interruption in tests).
     Deterministic from ``seed`` (scene and drive) - bit-identical reruns on the same machine.
     """
@@ -969,7 +973,7 @@ def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 12
     root = Path(out)
     cam = zoo.make_camera(camera, height, width)
     scene = urban_canyon(seed)
-    rig = drive(scene, frames, fps=fps, start=start, pan_deg=pan_deg, nod_deg=nod_deg)
+    rig = drive(scene, frames, fps=fps, start=start, pan_deg=pan_deg, nod_deg=nod_deg, look_phase_deg=look_phase_deg)
     meta = {
         "height": height, "width": width, "fps": float(fps), "frames": frames,
         "source": f"nrs_lite.synth.urban_canyon(seed={seed}) through zoo camera {camera!r}",
@@ -982,6 +986,8 @@ def write_sequence(out, camera: str = "pinhole", frames: int = 100, size=(96, 12
     }
     if pan_deg or nod_deg:  # (absent for a straight-looking camera: older sequences stay valid)
         meta.update(pan_deg=float(pan_deg), nod_deg=float(nod_deg))
+    if look_phase_deg:
+        meta.update(look_phase_deg=float(look_phase_deg))
     meta = json.loads(json.dumps(meta))  # exactly what meta.json will hold (lists, floats)
     (root / "rgb").mkdir(parents=True, exist_ok=True)
     (root / "depth").mkdir(parents=True, exist_ok=True)

@@ -213,7 +213,10 @@ def prepare_data(cfg: dict, rank: int = 0, world_size: int = 1) -> Path:
 
 
 def generate_synthetic(root, spec: dict) -> None:
-    """Write the "train" and "val" drives of ``spec`` (see configs/default.yaml) with nrs_lite.synth."""
+    """Write the "train" and "val" drives of ``spec`` (see configs/default.yaml) with nrs_lite.synth.
+
+    With ``train_drives: N`` > 1 the training street is driven N times ("train", "train_1", ...), the
+    k-th time with the look-around's phase shifted by 360 k / N degrees (``synth.drive``)."""
     from nrs_lite import synth
 
     h, w = (int(x) for x in spec.get("size", (64, 96)))
@@ -222,7 +225,12 @@ def generate_synthetic(root, spec: dict) -> None:
     n_train, n_val = int(spec.get("train_frames", 80)), int(spec.get("val_frames", 24))
     root = Path(root)
     look = {"pan_deg": float(spec.get("pan_deg", 0.0)), "nod_deg": float(spec.get("nod_deg", 0.0))}
-    synth.write_sequence(root / "train", camera=camera, frames=n_train, size=(h, w), seed=seed, start=0.0, **look)
+    drives = spec.get("train_drives", 1)
+    if not is_int(drives) or drives < 1:
+        raise ConfigError(f"data.synthetic.train_drives: expected a positive int, got {drives!r}")
+    for k in range(drives):  # the same street, each time another look-around
+        synth.write_sequence(root / ("train" if k == 0 else f"train_{k}"), camera=camera, frames=n_train, size=(h, w),
+                             seed=seed, start=0.0, look_phase_deg=360.0 * k / drives, **look)
     if n_val > 0:
         # the held-out drive: the same street further on, frames never seen in training
         synth.write_sequence(root / "val", camera=camera, frames=n_val, size=(h, w), seed=seed,

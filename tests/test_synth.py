@@ -130,6 +130,25 @@ def test_looking_camera_adds_rotation_but_keeps_the_path():
     assert 2.0 < pitch.abs().max() < 4.0  # nods by about nod_deg
 
 
+def test_look_phase_shifts_the_look_around_and_keeps_the_path():
+    # half a period later the pan and the nod are mirrored: yaw and pitch about the straight drive's
+    # are negated, so the two drives pass the same places turning the other way
+    scene = synth.urban_canyon(0)
+    straight = synth.drive(scene, 60, fps=10.0)
+    a = synth.drive(scene, 60, fps=10.0, pan_deg=8.0, nod_deg=3.0)
+    b = synth.drive(scene, 60, fps=10.0, pan_deg=8.0, nod_deg=3.0, look_phase_deg=180.0)
+    torch.testing.assert_close(b[:, :3, 3], a[:, :3, 3])
+
+    def yaw_pitch(T):
+        fwd = T[:, :3, 2]
+        return torch.atan2(fwd[:, 0], fwd[:, 2]), torch.asin(-fwd[:, 1].clamp(-1, 1))
+
+    (y0, p0), (ya, pa), (yb, pb) = yaw_pitch(straight), yaw_pitch(a), yaw_pitch(b)
+    torch.testing.assert_close(yb - y0, -(ya - y0), atol=2e-3, rtol=0)  # roll couples the angles slightly
+    torch.testing.assert_close(pb - p0, -(pa - p0), atol=2e-3, rtol=0)
+    assert (ya - y0).abs().max() > math.radians(7.0)
+
+
 def test_images_are_textured_and_supersampling_antialiases():
     scene = synth.urban_canyon(0)
     cam = zoo.make_camera("pinhole", 48, 64)

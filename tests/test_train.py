@@ -682,6 +682,26 @@ def test_held_out_drive_looks_around_like_the_training_drive(tmp_path):
         assert (meta["pan_deg"], meta["nod_deg"]) == (8.0, 3.0), seq
 
 
+def test_train_drives_drive_the_training_street_again_with_another_look_around(tmp_path):
+    import json
+
+    from nrs_lite.reproduce import data_folder
+
+    spec = dict(SPEC, train_frames=3, val_frames=0, pan_deg=8.0, nod_deg=3.0, train_drives=2)
+    assert data_folder(spec).name.endswith("_pan8_nod3_d2")
+    assert data_folder(dict(spec, train_drives=1)).name.endswith("_pan8_nod3")  # finished rows keep their data
+    generate_synthetic(tmp_path / "d", spec)
+    assert sorted(p.name for p in (tmp_path / "d").iterdir() if not p.name.startswith(".")) == ["train", "train_1"]
+    metas = [json.loads((tmp_path / "d" / s / "meta.json").read_text()) for s in ("train", "train_1")]
+    assert "look_phase_deg" not in metas[0] and metas[1]["look_phase_deg"] == 180.0
+    poses = [np.loadtxt(tmp_path / "d" / s / "poses.txt").reshape(-1, 3, 4) for s in ("train", "train_1")]
+    np.testing.assert_allclose(poses[1][:, :, 3], poses[0][:, :, 3])  # the same places
+    assert np.abs(poses[1][:, :, :3] - poses[0][:, :, :3]).max() > 0.05  # looking elsewhere
+    with pytest.raises(ConfigError) as info:
+        generate_synthetic(tmp_path / "e", dict(spec, train_drives=True))
+    assert "train_drives" in _one_line(info.value)
+
+
 @pytest.mark.parametrize("residual", ["grid", "decoder"])
 def test_decoupled_ray_gradient_routes_each_term_to_its_own_parameters(residual):
     # schedules.ray_temperature_pitches: depth and pose get the gradient of the ordinary (joint) loss
