@@ -31,13 +31,16 @@ def main(argv=None) -> int:
     p.add_argument("--pan-deg", type=float, default=0.0,
                    help="camera pans (yaw) by +- this many degrees; rotation makes the camera model observable")
     p.add_argument("--nod-deg", type=float, default=0.0, help="camera nods (pitch) by +- this many degrees")
+    p.add_argument("--look-phase-deg", type=float, default=0.0,
+                   help="shift the pan's and nod's phase (the same places, another look-around; default 0)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
         size = synth.parse_size(a.size)
         kw = dict(frames=a.frames, size=size, seed=a.seed, fps=a.fps, supersample=a.supersample,
-                  progress=not a.quiet, pan_deg=a.pan_deg, nod_deg=a.nod_deg)
+                  progress=not a.quiet, pan_deg=a.pan_deg, nod_deg=a.nod_deg,
+                  look_phase_deg=a.look_phase_deg)
         if a.camera:
             paths = [synth.write_sequence(a.out, a.camera, **kw)]
         else:
