@@ -20,9 +20,10 @@ seed 2 at offset -1 (the seed whose near road collapsed); with ``temporal`` neit
 fisheye rows (1000 steps, ``temporal``, held-out drive) move the right way (cosine 0.997-0.999) but
 do not learn the rotation: gain -0.34 to -0.04 (oracle seeds 0/1 -0.30/-0.20 at offset -1) on the
 +-8 deg pan drive, where a frame turns by a median 0.75 deg (~0.4 fisheye pixel at 64x96).
-With the angles at x10 (``model.pose_rotation_scale: 0.1``) the oracle's gain is 1.00-1.02 on the
-training drive and still -0.09 to -0.16 held out: there its yaw follows the pan angle (correlation
--0.93 with the true translation's sideways direction), the turn learned per place from one image.
+The table's oracle (2000 steps) has a gain of 0.94-0.95 on the training drive and -0.25 to -0.31 held
+out, with the angles at x10 (``model.pose_rotation_scale: 0.1``) 1.00-1.02 and -0.09 to -0.16: on the
+held-out drive its yaw follows the pan angle (correlation -0.91 / -0.93 with the true translation's
+sideways direction), the turn learned per place from one image.
 With the training street driven four times (``data.synthetic.train_drives: 4``) the held-out gain is
 0.75 (session 37, docs/learning_the_ray_surface.md).
 """
