@@ -228,9 +228,14 @@ def generate_synthetic(root, spec: dict) -> None:
     drives = spec.get("train_drives", 1)
     if not is_int(drives) or drives < 1:
         raise ConfigError(f"data.synthetic.train_drives: expected a positive int, got {drives!r}")
-    for k in range(drives):  # the same street, each time another look-around
-        synth.write_sequence(root / ("train" if k == 0 else f"train_{k}"), camera=camera, frames=n_train, size=(h, w),
-                             seed=seed, start=0.0, look_phase_deg=360.0 * k / drives, **look)
+    names = ["train"] + [f"train_{k}" for k in range(1, drives)]
+    stale = sorted(p.parent.name for p in root.glob("train_*/meta.json") if p.parent.name not in names)
+    if stale:  # the trainer reads every sequence but the held-out one: a drive from a larger N would train too
+        raise ConfigError(f"data.synthetic.train_drives: expected {drives} training drive(s) in {root}, got also "
+                          f"{stale} from another setting (remove them or use another data.root)")
+    for k, name in enumerate(names):  # the same street, each time another look-around
+        synth.write_sequence(root / name, camera=camera, frames=n_train, size=(h, w), seed=seed, start=0.0,
+                             look_phase_deg=360.0 * k / drives, **look)
     if n_val > 0:
         # the held-out drive: the same street further on, frames never seen in training
         synth.write_sequence(root / "val", camera=camera, frames=n_val, size=(h, w), seed=seed,

@@ -700,6 +700,9 @@ def test_train_drives_drive_the_training_street_again_with_another_look_around(t
     with pytest.raises(ConfigError) as info:
         generate_synthetic(tmp_path / "e", dict(spec, train_drives=True))
     assert "train_drives" in _one_line(info.value)
+    with pytest.raises(ConfigError) as info:  # fewer drives into the same folder: train_1 would still be trained on
+        generate_synthetic(tmp_path / "d", dict(spec, train_drives=1))
+    assert "train_1" in _one_line(info.value)
 
 
 @pytest.mark.parametrize("residual", ["grid", "decoder"])
