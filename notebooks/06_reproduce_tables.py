@@ -289,6 +289,15 @@ stats = metrics.snippet_ate_stats(traj["gt_cam_to_world"], traj["pred_cam_to_wor
 print("NRS, recomputed from trajectory.npz:", {k: round(v, 4) for k, v in stats.items()})
 
 # %% [markdown]
+# The odometry analogue of the constant depth is SfMLearner's "Mean Odom." row: drive the held-out
+# drive at its mean true step every frame (constant speed and turn). A pose network that learned
+# the motion beats it; the table's header line gives it for every odometry table.
+
+# %%
+mean_odometry = metrics.mean_odometry_errors([traj["gt_cam_to_world"]]).mean()
+print("mean odometry:", round(float(mean_odometry), 4), " NRS:", round(stats["snippet_ate_mean"], 4))
+
+# %% [markdown]
 # ## Summary
 #
 # - Depth is scored with the Eigen metrics after per-image median scaling; odometry with the

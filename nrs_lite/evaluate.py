@@ -9,6 +9,7 @@ writes ``metrics.json``::
      "depth_z": {..., "kind": "z_depth"},  # range ground truth with true rays: the same in z-depth
      "abs_rel_vs_constant": float,         # depth abs_rel / constant abs_rel (learning: <= 0.6)
      "pose": {"snippet_ate_mean", "snippet_ate_std", "n_snippets",
+              "snippet_ate_mean_odometry",                         # the drive's mean step, every step
               "trajectory_ate_rmse", "trajectory_scale"},          # where poses exist
      "rays": {mean_deg, median_deg, p95_deg},                       # where true rays exist
      "rays_aligned": {mean_deg, median_deg, p95_deg, rotation_deg}, # after a global rotation
@@ -34,8 +35,10 @@ a pixel aspect that the range feels (its rays' lengths differ) and z-depth does 
 non-central camera (the synthetic underwater port) the true range starts at each ray's own
 origin while the model's starts at its single centre; that small offset counts as error. Odometry:
 the pose network's ``T_{i+1 from i}`` for consecutive frames, chained, cut into 5-frame snippets
-(SfMLearner ATE, :func:`nrs_lite.metrics.snippet_ate_stats`) and, for the whole trajectory, the
-Sim(3)-aligned ATE with evo.
+(SfMLearner ATE, :func:`nrs_lite.metrics.snippet_ate_stats`), beside the same snippets of the
+"mean odometry" baseline (every step the evaluated drive's mean true step, SfMLearner's "Mean Odom.",
+:func:`nrs_lite.metrics.mean_odometry_errors`), and, for the whole trajectory, the Sim(3)-aligned ATE
+with evo.
 """
 
 from __future__ import annotations
@@ -250,17 +253,17 @@ def _mean_rows(rows: list[dict], kind) -> dict:
 def _odometry(traj: dict, out_dir) -> dict:
     """Chain the relative poses into trajectories (one per run of consecutive frames), score them."""
     runs = [range(r.start, r.stop) for r in metrics.consecutive_runs(traj["index"], traj["sequence"])]
-    snippet_errors, gt_all, pred_all, index_all = [], [], [], []
+    snippet_errors, gt_runs, pred_runs, index_all = [], [], [], []
     for run in runs:
         # frames i0 .. ik and ik + 1 (the last item's successor)
         gt = torch.stack([traj["gt"][k] for k in run] + [traj["gt_next"][run[-1]]]).numpy()
         pred = gt[0] @ metrics.chain_relative_poses(torch.stack([traj["rel"][k] for k in run])).numpy()
-        gt_all.append(gt)
-        pred_all.append(pred)  # each predicted run starts at the true first pose (for plots)
+        gt_runs.append(gt)
+        pred_runs.append(pred)  # each predicted run starts at the true first pose (for plots)
         index_all.extend([traj["index"][k] for k in run] + [traj["index"][run[-1]] + 1])
         if len(gt) >= 5:
             snippet_errors.append(metrics.snippet_ate_errors(gt, pred))
-    gt_all, pred_all = np.concatenate(gt_all), np.concatenate(pred_all)
+    gt_all, pred_all = np.concatenate(gt_runs), np.concatenate(pred_runs)
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -273,6 +276,7 @@ def _odometry(traj: dict, out_dir) -> dict:
         "snippet_ate_mean": float(errors.mean()),
         "snippet_ate_std": float(errors.std()),
         "n_snippets": int(errors.size),
+        "snippet_ate_mean_odometry": float(metrics.mean_odometry_errors(gt_runs).mean()),
     }
     if len(runs) == 1:
         ate = metrics.trajectory_ate(gt_all, pred_all, align="sim3")

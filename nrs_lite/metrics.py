@@ -327,6 +327,58 @@ def snippet_ate_errors(gt_cam_to_world, pred_cam_to_world, snippet: int = 5, str
     return np.asarray(errors)
 
 
+def mean_step(gt_runs) -> np.ndarray:
+    """The mean frame-to-frame motion ``T_{i from i+1}`` (4,4) over one or more trajectories.
+
+    Translation: the mean of the steps' translations; rotation: the chordal L2 mean of the steps'
+    rotations (the sum of the matrices projected onto SO(3) by an SVD; for the small turns between
+    video frames it is the average turn).
+
+    Args:
+        gt_runs: a list of cam_to_world trajectories (N_k,4,4), each with N_k >= 2.
+    """
+    steps = []
+    for k, run in enumerate(gt_runs):
+        g = _as_poses(run, f"gt_runs[{k}]", min_n=2)
+        steps.append(np.linalg.inv(g[:-1]) @ g[1:])
+    if not steps:
+        raise ValueError("gt_runs: expected at least one trajectory, got none")
+    steps = np.concatenate(steps)
+    u, _, vt = np.linalg.svd(steps[:, :3, :3].sum(0))
+    mean = np.eye(4)
+    mean[:3, :3] = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    mean[:3, 3] = steps[:, :3, 3].mean(0)
+    return mean
+
+
+def mean_odometry_errors(gt_runs, snippet: int = 5, stride: int = 1) -> np.ndarray:
+    """Snippet ATE errors (:func:`snippet_ate_errors`) of the "mean odometry" baseline: every step of
+    every run is the runs' :func:`mean_step`, i.e. the drive at constant speed and turn.
+
+    The odometry analogue of :func:`constant_depth_metrics`, and the "Mean Odom." row of SfMLearner's
+    Table 3 (Zhou et al. 2017): a pose network that learned the motion must beat it. Like the
+    per-image median of the constant depth, the mean step is taken from the ground truth being
+    scored (the snippet's scale alignment makes its length irrelevant; its direction and turn count).
+
+    Args:
+        gt_runs: a list of cam_to_world trajectories (N_k,4,4); runs shorter than ``snippet`` add no
+            snippet but still count in the mean step.
+    Returns:
+        the errors of every snippet of every run, in order (empty if no run has ``snippet`` frames).
+    """
+    runs = [_as_poses(run, f"gt_runs[{k}]", min_n=2) for k, run in enumerate(gt_runs)]
+    step = mean_step(runs)
+    errors = []
+    for g in runs:
+        if g.shape[0] < snippet:
+            continue
+        pred = [g[0]]
+        for _ in range(g.shape[0] - 1):
+            pred.append(pred[-1] @ step)
+        errors.append(snippet_ate_errors(g, np.stack(pred), snippet=snippet, stride=stride))
+    return np.concatenate(errors) if errors else np.zeros(0)
+
+
 def snippet_ate_stats(gt_cam_to_world, pred_cam_to_world, snippet: int = 5, stride: int = 1) -> dict:
     """Cut two trajectories (cam_to_world (N,4,4)) into ``snippet``-frame windows and average
     :func:`snippet_ate` (see :func:`snippet_ate_errors`); the paper's KITTI/OmniCam ATE.

@@ -85,6 +85,7 @@ METRIC_NAMES = {
     "a3": "d<1.25^3",
     "snippet_ate_mean": "ATE (5-frame)",
     "snippet_ate_std": "ATE std",
+    "snippet_ate_mean_odometry": "mean-odometry ATE",
     "trajectory_ate_rmse": "traj. ATE",
     "rays_mean_deg": "ray err (deg)",
     "rays_median_deg": "ray err median (deg)",
@@ -716,6 +717,14 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         + (" (range along the ray)" if kind == "range" else "")
         + "; `const. Abs Rel` is a median-scaled constant-depth prediction on the same pixels",
     ]
+    mean_odom = [r["snippet_ate_mean_odometry"] for r in rows if r.get("snippet_ate_mean_odometry") is not None]
+    if mean_odom and "snippet_ate_mean" in cols:  # the same held-out frames in every row: one number
+        lo, hi = _fmt(min(mean_odom)), _fmt(max(mean_odom))
+        lines.append(
+            "- odometry: `ATE (5-frame)` is SfMLearner's snippet ATE (each 5-frame snippet from its first frame, "
+            "least-squares scale); the held-out drive driven at its mean true step every frame (SfMLearner's "
+            f"\"Mean Odom.\" baseline) scores {lo if lo == hi else f'{lo}-{hi}'}"
+        )
     if any(c.endswith("_z") for c in cols):
         lines.append(
             "- `(z-depth)` columns: the same pixels in z-depth, the kind of KITTI's ground truth (the paper's Table 1): "

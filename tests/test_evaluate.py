@@ -124,6 +124,7 @@ def test_truth_model_scores_perfectly(seq, tmp_path):
     assert m["abs_rel_vs_constant"] == pytest.approx(0.0, abs=1e-5)
     assert m["depth_constant"]["abs_rel"] > 0.2
     assert m["pose"]["snippet_ate_mean"] == pytest.approx(0.0, abs=1e-6)
+    assert m["pose"]["snippet_ate_mean_odometry"] > 1e-3  # the drive is not at constant speed and turn
     assert m["pose"]["n_snippets"] == N - 4  # N poses (frames 0..N-1) -> N-4 snippets
     assert m["pose"]["trajectory_ate_rmse"] == pytest.approx(0.0, abs=1e-5)
     assert m["pose"]["trajectory_scale"] == pytest.approx(4.0, rel=1e-5)
@@ -217,9 +218,14 @@ def test_frames_selection_and_runs(seq):
     pred = metrics.chain_relative_poses(np.stack(rel)).numpy()
     gt = np.linalg.inv(poses[2]) @ poses[2:7]
     assert m["pose"]["snippet_ate_mean"] == pytest.approx(metrics.snippet_ate(gt[:, :3, 3], pred[:, :3, 3]), rel=1e-5)
-    # two separate runs: no snippet spans the gap
+    # the mean-odometry baseline of the same frames, from their true poses alone
+    assert m["pose"]["snippet_ate_mean_odometry"] == pytest.approx(metrics.mean_odometry_errors([poses[2:7]])[0], rel=1e-5)
+    # two separate runs: no snippet spans the gap; the baseline's mean step pools both runs' steps
     m2 = evaluate.evaluate_model(model, evaluate.open_sequence(root, frames=[0, 1, 2, 3, 5, 6]), progress=False)
     assert m2["pose"]["n_snippets"] == 1 and "trajectory_ate_rmse" not in m2["pose"]
+    pooled = metrics.mean_odometry_errors([poses[0:5], poses[5:8]])
+    assert m2["pose"]["snippet_ate_mean_odometry"] == pytest.approx(pooled[0], rel=1e-5)
+    assert pooled[0] != pytest.approx(metrics.mean_odometry_errors([poses[0:5]])[0])  # the pooling shows
 
 
 def test_garg_crop_ignores_the_top_rows(seq):

@@ -261,6 +261,49 @@ def test_chain_relative_poses_and_snippet_stats():
     assert stats["snippet_ate_mean"] > 0.01
 
 
+def test_mean_odometry_is_exact_on_a_drive_at_constant_speed_and_turn():
+    # a circle driven at one speed and one turn: the mean step is that step, the baseline is perfect
+    step = np.eye(4)
+    c, s = np.cos(0.1), np.sin(0.1)
+    step[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]  # a yaw of 0.1 rad each frame
+    step[:3, 3] = [0.05, 0.0, 1.0]
+    circle = [np.eye(4)]
+    for _ in range(9):
+        circle.append(circle[-1] @ step)
+    circle = np.stack(circle)
+    np.testing.assert_allclose(metrics.mean_step([circle]), step, atol=1e-12)
+    errors = metrics.mean_odometry_errors([circle])
+    assert errors.shape == (10 - 4,) and errors.max() < 1e-12
+    # two runs in other places of the world share the step; a run shorter than a snippet adds none
+    moved = np.eye(4)
+    moved[:3, 3] = [5.0, 1.0, -3.0]
+    assert metrics.mean_odometry_errors([circle, moved @ circle, circle[:3]]).shape == (2 * 6,)
+    # the turn matters on this circle: the same steps driven straight are far off it
+    straight = step.copy()
+    straight[:3, :3] = np.eye(3)
+    line = np.stack([np.linalg.matrix_power(straight, k) for k in range(10)])
+    assert metrics.snippet_ate_errors(circle, line).mean() > 0.01
+
+
+def test_mean_odometry_by_hand():
+    # steps alternate between (0, 0, 1) and (0.2, 0, 1), no turn: the mean step is (0.1, 0, 1)
+    gt = np.tile(np.eye(4), (6, 1, 1))
+    for i in range(1, 6):
+        gt[i, :3, 3] = gt[i - 1, :3, 3] + [0.2 * (i % 2 == 0), 0.0, 1.0]
+    np.testing.assert_allclose(metrics.mean_step([gt])[:3, 3], [0.08, 0.0, 1.0])  # 2 of 5 steps sideways
+    pred_xyz = np.outer(np.arange(5), [0.08, 0.0, 1.0])
+    expected = []
+    for k in (0, 1):  # the two 5-frame snippets, both started at the origin, scale by least squares
+        g = gt[k:k + 5, :3, 3] - gt[k, :3, 3]
+        s = (g * pred_xyz).sum() / (pred_xyz ** 2).sum()
+        expected.append(np.sqrt(((g - s * pred_xyz) ** 2).sum()) / 5)
+    np.testing.assert_allclose(metrics.mean_odometry_errors([gt]), expected, rtol=1e-12)
+    with pytest.raises(ValueError, match="gt_runs\\[1\\]: expected poses of shape"):
+        metrics.mean_odometry_errors([gt, gt[:1]])
+    with pytest.raises(ValueError, match="at least one trajectory"):
+        metrics.mean_step([])
+
+
 def test_trajectory_ate_matches_independent_umeyama():
     rng = np.random.default_rng(6)
     gt = random_trajectory(rng, 30)

@@ -99,6 +99,9 @@ def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monke
     assert row["software"]["torch"] == torch.__version__ and table["rows"][0]["torch"] == [torch.__version__]
     md = (results / "fisheye.md").read_text()
     assert reproduce.LABEL in md and "paper: Table 2, Pinhole" in md and "32x64" in md
+    # the rows share the held-out frames, so the mean-odometry baseline is one number in the header
+    mean_odom = {r["snippet_ate_mean_odometry"] for r in table["rows"]}
+    assert len(mean_odom) == 1 and f'"Mean Odom." baseline) scores {reproduce._fmt(mean_odom.pop())}\n' in md
     assert f"software: torch {torch.__version__} " in md
 
     # second call: nothing to do
