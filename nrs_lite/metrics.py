@@ -367,15 +367,14 @@ def mean_odometry_errors(gt_runs, snippet: int = 5, stride: int = 1) -> np.ndarr
         the errors of every snippet of every run, in order (empty if no run has ``snippet`` frames).
     """
     runs = [_as_poses(run, f"gt_runs[{k}]", min_n=2) for k, run in enumerate(gt_runs)]
-    step = mean_step(runs)
+    step_next_from_prev = np.linalg.inv(mean_step(runs))  # what a pose network would predict each frame
     errors = []
     for g in runs:
         if g.shape[0] < snippet:
             continue
-        pred = [g[0]]
-        for _ in range(g.shape[0] - 1):
-            pred.append(pred[-1] @ step)
-        errors.append(snippet_ate_errors(g, np.stack(pred), snippet=snippet, stride=stride))
+        # chained like evaluation chains the network's poses, from the run's true first pose
+        pred = g[0] @ chain_relative_poses(np.tile(step_next_from_prev, (g.shape[0] - 1, 1, 1))).numpy()
+        errors.append(snippet_ate_errors(g, pred, snippet=snippet, stride=stride))
     return np.concatenate(errors) if errors else np.zeros(0)
 
 

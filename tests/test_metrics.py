@@ -286,7 +286,7 @@ def test_mean_odometry_is_exact_on_a_drive_at_constant_speed_and_turn():
 
 
 def test_mean_odometry_by_hand():
-    # steps alternate between (0, 0, 1) and (0.2, 0, 1), no turn: the mean step is (0.1, 0, 1)
+    # steps (0, 0, 1) and (0.2, 0, 1) in turn, no turn of the car: the mean of the five steps is (0.08, 0, 1)
     gt = np.tile(np.eye(4), (6, 1, 1))
     for i in range(1, 6):
         gt[i, :3, 3] = gt[i - 1, :3, 3] + [0.2 * (i % 2 == 0), 0.0, 1.0]
