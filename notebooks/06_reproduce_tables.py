@@ -165,6 +165,17 @@ print(
 # %%
 display(Markdown(reproduce.render_markdown(fisheye, figures=False)))
 
+# %% [markdown]
+# The table's config names the targets this kit is measured against (`targets:` in
+# `configs/tables/fisheye.yaml`); `reproduce.check_targets` checks them on the medians over seeds,
+# here from the config, so a table written before the targets were added gets them too. In fast
+# mode they say nothing: 400 steps are not the full run the targets are about.
+
+# %%
+for t in reproduce.check_targets(reproduce.load_table("fisheye")["targets"], fisheye["rows"]):
+    ours = f"{t['ratio']:.2f}x the {t['over']}" if t["over"] else f"{t['value']:.2f}"
+    print(f"{t['row']:12s} {t['label']}: {ours} -> {'met' if t['met'] else 'not met'}")
+
 
 # %%
 def compare(summary, metric="abs_rel"):

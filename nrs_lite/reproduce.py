@@ -13,7 +13,8 @@ Then write::
     results/<table>.json   {"rows": [{"row": label, "id", "camera_mode", metric: value, ...,
                                       "paper": {metric: value} | null}], "config": {...}, "wall_s": ...}
     results/<table>.md     the table, ours beside the paper's numbers, with data size, resolution,
-                           steps, wall time and torch version, labelled "CPU-scale synthetic reproduction"
+                           steps, wall time and torch version, labelled "CPU-scale synthetic reproduction",
+                           and the table's targets (``targets:``) met or not (:func:`check_targets`)
     results/<table>_rays.png, _depth.png, _trajectory.png   learned vs true rays, depth maps,
                            trajectories (the catadioptric one is the paper's OmniCam plot)
 
@@ -126,9 +127,29 @@ def load_table(table: str, config_dir=CONFIG_DIR) -> dict:
         row.setdefault("label", row["id"])
         row.setdefault("paper", None)
         row["config"] = config_dir / table / f"{row['id']}.yaml"
+    spec["targets"] = _check_target_specs(spec.get("targets"), [r["id"] for r in rows], path)
     spec["name"] = table
     spec["path"] = path
     return spec
+
+
+def _check_target_specs(targets, row_ids: list, path) -> list:
+    """The table's ``targets:`` (see :func:`check_targets`), each checked: a one-line error for a bad one."""
+    if targets is None:
+        return []
+    if not isinstance(targets, list):
+        raise ReproduceError(f"{path}: expected 'targets' to be a list, got {targets!r}")
+    for t in targets:
+        bounds = [k for k in ("at_most", "below") if k in (t if isinstance(t, dict) else {})]
+        if (not isinstance(t, dict) or not isinstance(t.get("label"), str) or t.get("metric") not in METRIC_NAMES
+                or len(bounds) != 1 or not is_number(t[bounds[0]])):
+            raise ReproduceError(f"{path}: expected each target to have a 'label', a 'metric' among {sorted(METRIC_NAMES)} "
+                                 f"and one number 'at_most' or 'below', got {t!r}")
+        listed = list(t.get("rows") or []) + ([t["over"]] if t.get("over") is not None else [])
+        if not t.get("rows") or any(r not in row_ids for r in listed):
+            raise ReproduceError(f"{path}: expected target {t['label']!r} to name 'rows' (and 'over') among {row_ids}, "
+                                 f"got rows {t.get('rows')!r}, over {t.get('over')!r}")
+    return targets
 
 
 def data_folder(spec: dict, data_dir=DATA_DIR) -> Path:
@@ -424,6 +445,46 @@ def no_depth_seeds(results: list[dict]) -> list[list]:
             for r in results if r.get("abs_rel_vs_constant") is not None and r["abs_rel_vs_constant"] >= 1.0]
 
 
+def check_targets(targets: list, rows: list[dict]) -> list[dict]:
+    """Where a table's targets stand (the issue's "Must show" list; README, "where the targets stand").
+
+    A target (``targets:`` of ``configs/tables/<table>.yaml``) names a ``metric``, the ``rows`` it is
+    about, optionally a row it is a ratio ``over``, and a bound: ``at_most`` (value <= bound) or
+    ``below`` (value < bound). It is checked on the medians over seeds (``<metric>_median``, or the
+    value of a single seed): the summary a failed seed does not move. One entry per target and row
+    present in ``rows`` (the table entries of :func:`write_table`) with the metric: ``label``, ``row``,
+    ``metric``, ``value`` (the row's median), ``over`` and ``base`` (that row's median; None without
+    one), ``ratio`` (value / base, or None), ``bound``, ``kind`` (``at_most`` / ``below``), ``met``
+    and ``seeds`` (of the row; of the base row, ``base_seeds``). A target whose row or base row is
+    not in the table, or lacks the metric, gives no entry.
+    """
+    by_id = {r["id"]: r for r in rows}
+
+    def median(row, metric):
+        v = row.get(f"{metric}_median", row.get(metric))
+        return float(v) if is_number(v) else None
+
+    out = []
+    for t in targets:
+        kind = "at_most" if "at_most" in t else "below"
+        bound, over = float(t[kind]), t.get("over")
+        base_row = by_id.get(over) if over is not None else None
+        base = median(base_row, t["metric"]) if base_row is not None else None
+        if over is not None and (base is None or base == 0):
+            continue
+        for rid in t["rows"]:
+            if rid not in by_id or (value := median(by_id[rid], t["metric"])) is None:
+                continue
+            ratio = value / base if over is not None else None
+            x = value if ratio is None else ratio
+            out.append({"label": t["label"], "row": rid, "metric": t["metric"], "value": value, "over": over,
+                        "base": base, "ratio": ratio, "bound": bound, "kind": kind,
+                        "met": bool(x <= bound if kind == "at_most" else x < bound),
+                        "seeds": len(by_id[rid].get("seeds") or [0]),
+                        "base_seeds": len(base_row.get("seeds") or [0]) if base_row is not None else None})
+    return out
+
+
 def plan_table(
     table_name: str,
     fast: bool = False,
@@ -524,6 +585,7 @@ def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this
         "paper_source": table.get("paper_source"),
         "columns": table.get("columns"),
         "rows": out_rows,
+        "targets": check_targets(table.get("targets") or [], out_rows),
         "config": {"data": first["data"], "data_meta": meta, "rows": {k: v for k, v in configs.items()}},
         "wall_s": float(sum(r["wall_s"] for r in out_rows)),
         "wall_s_this_call": wall_s_this_call,
@@ -766,6 +828,17 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
                   "ratios against these rows compare with a failed run, not with the method):", ""]
         lines += [f"- {r['row']} (`{r['id']}`), seed {seed}: Abs Rel {_fmt(a)}, constant depth {_fmt(c)}"
                   for r, (seed, a, c) in failed]
+    if summary.get("targets"):
+        lines += ["", "Targets (`targets:` of the table's config), checked on the medians over seeds:", ""]
+        labels = {r["id"]: r["row"] for r in rows}
+        body = []
+        for t in summary["targets"]:
+            bound = f"{'at most' if t['kind'] == 'at_most' else 'under'} {t['bound']:g}{'x' if t['over'] else ''}"
+            ours = (f"{_fmt(t['ratio'])}x ({_fmt(t['value'])} / {_fmt(t['base'])})" if t["over"] else _fmt(t["value"]))
+            seeds = f"{t['seeds']} / {t['base_seeds']}" if t["over"] else str(t["seeds"])
+            body.append([t["label"], labels.get(t["row"], t["row"]), bound, ours, seeds,
+                         "**met**" if t["met"] else "not met"])
+        lines += _md_table(["target", "row", "asked", "ours (medians)", "seeds", ""], body)
     if not any(r.get("paper") for r in rows):
         lines += ["", "The paper reports this setting qualitatively only (no numbers to compare)."]
     figs = summary.get("figures") or []

@@ -103,6 +103,11 @@ def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monke
     mean_odom = {r["snippet_ate_mean_odometry"] for r in table["rows"]}
     assert len(mean_odom) == 1 and f'"Mean Odom." baseline) scores {reproduce._fmt(mean_odom.pop())}\n' in md
     assert f"software: torch {torch.__version__} " in md
+    # the table's targets, on the rows it has: the oracle and the radial camera are not in this one
+    ratio = [t for t in table["targets"] if t["metric"] == "abs_rel"]
+    assert [(t["row"], t["over"]) for t in ratio] == [("nrs_dummy", "pinhole_dummy")]
+    assert ratio[0]["ratio"] == pytest.approx(table["rows"][1]["abs_rel"] / table["rows"][0]["abs_rel"])
+    assert ratio[0]["met"] == (ratio[0]["ratio"] <= 0.5) and ratio[0]["label"] in md and "Targets (" in md
 
     # second call: nothing to do
     assert reproduce.main(common + TINY) == 0
@@ -492,3 +497,47 @@ def test_sigterm_stops_the_jobs_workers_too(tmp_path):
         for w in workers:  # without the fix they would train on for good
             if _running(w):
                 os.kill(w, signal.SIGKILL)
+
+
+def test_targets_are_checked_on_the_medians_over_seeds():
+    targets = [
+        {"label": "ratio", "metric": "snippet_ate_mean", "rows": ["nrs", "radial", "absent"], "over": "pinhole", "at_most": 0.25},
+        {"label": "cv", "metric": "ray_cv", "rows": ["nrs", "radial"], "below": 2.5},
+        {"label": "no base", "metric": "abs_rel", "rows": ["nrs"], "over": "absent", "at_most": 1.0},
+    ]
+    rows = [  # pinhole: one failed seed (0.9) that the mean would carry and the median does not
+        {"id": "pinhole", "seeds": [0, 1, 2], "snippet_ate_mean": 0.4, "snippet_ate_mean_median": 0.16,
+         "snippet_ate_mean_seeds": [0.16, 0.14, 0.9]},
+        {"id": "nrs", "seeds": [0, 1, 2], "snippet_ate_mean": 0.05, "snippet_ate_mean_median": 0.04,
+         "ray_cv": 2.5, "ray_cv_median": 2.5, "abs_rel": 0.3},
+        {"id": "radial", "seeds": [0], "snippet_ate_mean": 0.041, "ray_cv": 0.0},  # one seed: its value
+    ]
+    out = reproduce.check_targets(targets, rows)
+    got = {(t["label"], t["row"]): t for t in out}
+    assert set(got) == {("ratio", "nrs"), ("ratio", "radial"), ("cv", "nrs"), ("cv", "radial")}
+    assert got["ratio", "nrs"]["ratio"] == pytest.approx(0.04 / 0.16) and got["ratio", "nrs"]["met"]
+    assert got["ratio", "nrs"]["base"] == 0.16 and got["ratio", "nrs"]["base_seeds"] == 3
+    assert got["ratio", "radial"]["ratio"] == pytest.approx(0.041 / 0.16) and not got["ratio", "radial"]["met"]
+    assert got["ratio", "radial"]["seeds"] == 1
+    # below is strict, at_most is not: a CV of exactly 2.5 % is not under 2.5 %
+    assert not got["cv", "nrs"]["met"] and got["cv", "nrs"]["ratio"] is None and got["cv", "radial"]["met"]
+    at_bound = reproduce.check_targets([{"label": "le", "metric": "ray_cv", "rows": ["nrs"], "at_most": 2.5}], rows)
+    assert [t["met"] for t in at_bound] == [True]
+
+
+def test_the_tables_targets_name_their_rows_and_bad_targets_fail_in_one_line(tmp_path):
+    asked = {t: reproduce.load_table(t)["targets"] for t in reproduce.TABLES}
+    assert {t["metric"] for t in asked["fisheye"]} == {"abs_rel", "rays_median_deg", "ray_cv"}
+    assert [t["at_most"] for t in asked["catadioptric"] if t["metric"] == "snippet_ate_mean"] == [0.25]
+    spec = (ROOT / "configs" / "tables" / "dashcam.yaml").read_text()
+    (tmp_path / "dashcam").mkdir()
+    for bad in ('{label: x, metric: nope, rows: [nrs_dummy], at_most: 1}',
+                '{label: x, metric: ray_cv, rows: [nrs_dummy], at_most: 1, below: 2}',
+                '{label: x, metric: ray_cv, rows: [oracle], at_most: 1}',
+                '{label: x, metric: ray_cv, rows: [nrs_dummy], over: oracle, at_most: 1}',
+                '{label: x, metric: ray_cv, rows: [nrs_dummy], at_most: "1"}'):
+        text = spec.replace(spec[spec.index("targets:"):spec.index("\nfast:")], f"targets:\n  - {bad}")
+        (tmp_path / "dashcam.yaml").write_text(text)
+        with pytest.raises(reproduce.ReproduceError, match="expected") as err:
+            reproduce.load_table("dashcam", tmp_path)
+        assert "\n" not in str(err.value)
