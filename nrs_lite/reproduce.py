@@ -446,7 +446,7 @@ def no_depth_seeds(results: list[dict]) -> list[list]:
 
 
 def check_targets(targets: list, rows: list[dict]) -> list[dict]:
-    """Where a table's targets stand (the issue's "Must show" list; README, "where the targets stand").
+    """Where a table's targets stand (README, "Reproduced tables: where the targets stand").
 
     A target (``targets:`` of ``configs/tables/<table>.yaml``) names a ``metric``, the ``rows`` it is
     about, optionally a row it is a ratio ``over``, and a bound: ``at_most`` (value <= bound) or
@@ -829,7 +829,8 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         lines += [f"- {r['row']} (`{r['id']}`), seed {seed}: Abs Rel {_fmt(a)}, constant depth {_fmt(c)}"
                   for r, (seed, a, c) in failed]
     if summary.get("targets"):
-        lines += ["", "Targets (`targets:` of the table's config), checked on the medians over seeds:", ""]
+        fast_note = " (a fast table: the targets are about the full run's steps and data)" if summary.get("profile") == "fast" else ""
+        lines += ["", f"Targets (`targets:` of the table's config), checked on the medians over seeds{fast_note}:", ""]
         labels = {r["id"]: r["row"] for r in rows}
         body = []
         for t in summary["targets"]:

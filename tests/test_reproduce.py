@@ -108,6 +108,8 @@ def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monke
     assert [(t["row"], t["over"]) for t in ratio] == [("nrs_dummy", "pinhole_dummy")]
     assert ratio[0]["ratio"] == pytest.approx(table["rows"][1]["abs_rel"] / table["rows"][0]["abs_rel"])
     assert ratio[0]["met"] == (ratio[0]["ratio"] <= 0.5) and ratio[0]["label"] in md and "Targets (" in md
+    assert "a fast table: the targets" not in md
+    assert "a fast table: the targets" in reproduce.render_markdown(dict(table, profile="fast"), figures=False)
 
     # second call: nothing to do
     assert reproduce.main(common + TINY) == 0

@@ -20,7 +20,7 @@ rows:                  # in table order; paper: the paper's numbers for that row
   - id: oracle
     label: "Oracle (true catadioptric camera)"
     paper: null        # not in the paper: the true camera with the same networks, data and steps
-targets:               # the issue's targets on this table, checked on the medians over seeds (reproduce.check_targets)
+targets:               # what this table's rows are measured against (README), checked on the medians over seeds (reproduce.check_targets)
   - {label: "snippet ATE at most 0.25x the pinhole (paper: 0.035 / 0.408 = 0.09x)", metric: snippet_ate_mean, rows: [nrs_dummy, nrs_radial], over: pinhole_dummy, at_most: 0.25}
   - {label: "ray surface CV under 2.5 % (paper: KITTI)", metric: ray_cv, rows: [nrs_dummy], below: 2.5}
 fast:                  # dotted overrides of every row's config under --fast (and NRS_FAST=1)

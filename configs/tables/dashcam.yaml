@@ -11,7 +11,7 @@ rows:                  # in table order; paper: the paper's numbers for that row
   - id: nrs_dummy
     label: "NRS RS-L (dummy template + residual)"
     paper: null
-targets:               # the issue's targets on this table, checked on the medians over seeds (reproduce.check_targets)
+targets:               # what this table's rows are measured against (README), checked on the medians over seeds (reproduce.check_targets)
   - {label: "ray surface CV under 2.5 % (paper: KITTI)", metric: ray_cv, rows: [nrs_dummy], below: 2.5}
 fast:                  # dotted overrides of every row's config under --fast (and NRS_FAST=1)
   train.steps: 400

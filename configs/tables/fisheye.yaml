@@ -27,7 +27,7 @@ rows:                  # in table order; paper: the paper's numbers for that row
   - id: oracle
     label: "Oracle (true fisheye camera)"
     paper: null
-targets:               # the issue's targets on this table, checked on the medians over seeds (reproduce.check_targets)
+targets:               # what this table's rows are measured against (README), checked on the medians over seeds (reproduce.check_targets)
   - {label: "Abs Rel at most 0.5x the dummy pinhole (paper: 0.225 / 0.441 = 0.51x)", metric: abs_rel, rows: [nrs_dummy, nrs_radial], over: pinhole_dummy, at_most: 0.5}
   - {label: "Abs Rel within 1.15x of the oracle", metric: abs_rel, rows: [nrs_dummy, nrs_radial], over: oracle, at_most: 1.15}
   - {label: "rays: median angular error at most 2 deg", metric: rays_median_deg, rows: [nrs_dummy, nrs_radial], at_most: 2.0}
