@@ -161,20 +161,15 @@ print(
 #
 # `results/<table>.md` is written by the reproduction; here it is rendered. Each of our rows is
 # followed by the paper's numbers for the same comparison (Multi-FOV for the fisheye table).
+#
+# Below the table come the targets this kit is measured against (`targets:` in
+# `configs/tables/fisheye.yaml`), checked by `reproduce.check_targets` on the medians over seeds.
+# They are checked here again from the config, so a table written before the targets were added
+# shows them too. In fast mode they say nothing: 400 steps are not the full run they are about.
 
 # %%
+fisheye["targets"] = reproduce.check_targets(reproduce.load_table("fisheye")["targets"], fisheye["rows"])
 display(Markdown(reproduce.render_markdown(fisheye, figures=False)))
-
-# %% [markdown]
-# The table's config names the targets this kit is measured against (`targets:` in
-# `configs/tables/fisheye.yaml`); `reproduce.check_targets` checks them on the medians over seeds,
-# here from the config, so a table written before the targets were added gets them too. In fast
-# mode they say nothing: 400 steps are not the full run the targets are about.
-
-# %%
-for t in reproduce.check_targets(reproduce.load_table("fisheye")["targets"], fisheye["rows"]):
-    ours = f"{t['ratio']:.2f}x the {t['over']}" if t["over"] else f"{t['value']:.2f}"
-    print(f"{t['row']:12s} {t['label']}: {ours} -> {'met' if t['met'] else 'not met'}")
 
 
 # %%

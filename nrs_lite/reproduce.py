@@ -456,7 +456,7 @@ def check_targets(targets: list, rows: list[dict]) -> list[dict]:
     ``metric``, ``value`` (the row's median), ``over`` and ``base`` (that row's median; None without
     one), ``ratio`` (value / base, or None), ``bound``, ``kind`` (``at_most`` / ``below``), ``met``
     and ``seeds`` (of the row; of the base row, ``base_seeds``). A target whose row or base row is
-    not in the table, or lacks the metric, gives no entry.
+    not in the table, or lacks the metric (or whose base is 0), gives no entry: it is never "met" by default.
     """
     by_id = {r["id"]: r for r in rows}
 
