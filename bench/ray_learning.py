@@ -13,7 +13,7 @@ rays can converge at all, and how the width of the softmax kernel changes that.
     python bench/ray_learning.py [--widths 1 2 3] [--steps 400] [--lr 0.05] [--window 11]
                                  [--center template|surface] [--init template|true]
                                  [--decay none|cosine] [--cell 8] [--levels 1]
-                                 [--pitch-of template|surface] [--threads 1]
+                                 [--pitch-of template|surface] [--threads 1] [--size 64x96]
                                  [--camera fisheye|catadioptric|pinhole] [--residual grid|radial|decoder]
                                  [--mask cut|none|match] [--target photometric|rays]
 
@@ -77,11 +77,24 @@ def load(root: Path):
             items[0]["rays"][None], items[0]["valid"][None])
 
 
+def parse_size(text: str) -> list:
+    """``--size HxW`` -> [H, W], both positive multiples of 32 (the depth network's strides)."""
+    try:
+        h, w = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW such as 64x96, got {text!r}") from None
+    if h <= 0 or w <= 0 or h % 32 or w % 32:
+        raise argparse.ArgumentTypeError(f"expected positive multiples of 32, got {h}x{w}")
+    return [h, w]
+
+
 def drive_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The ``--threads``, ``--camera`` and ``--data`` options of the benches on this drive."""
+    """The ``--threads``, ``--camera``, ``--size`` and ``--data`` options of the benches on this drive."""
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--camera", default="fisheye", choices=CAMERAS, help="the drive's camera")
-    ap.add_argument("--data", default=None, help="where the drive is rendered (default data/synthetic/bench_<camera>_64x96_t60_pan8_nod3)")
+    ap.add_argument("--size", type=parse_size, default=[64, 96],
+                    help="the drive's image size HxW (default 64x96; the same street, poses and camera)")
+    ap.add_argument("--data", default=None, help="where the drive is rendered (default data/synthetic/bench_<camera>_<size>_t60_pan8_nod3)")
     return ap
 
 
@@ -89,8 +102,9 @@ def open_drive(args):
     """Set the thread count, render the drive where it is missing (resumable) and :func:`load` it."""
     torch.set_num_threads(args.threads)
     camera = getattr(args, "camera", "fisheye")
-    root = Path(args.data or f"data/synthetic/bench_{camera}_64x96_t60_pan8_nod3")
-    generate_synthetic(root, dict(SPEC, camera=camera))
+    h, w = getattr(args, "size", [64, 96])
+    root = Path(args.data or f"data/synthetic/bench_{camera}_{h}x{w}_t60_pan8_nod3")
+    generate_synthetic(root, dict(SPEC, camera=camera, size=[h, w]))
     return load(root / "train")
 
 

@@ -1,5 +1,6 @@
 """bench/diagnostics: the depth-basin probe on a rendered drive (true camera, depth and poses)."""
 
+import argparse
 import importlib.util
 from pathlib import Path
 
@@ -369,6 +370,20 @@ def _ray_learning_drive(tmp_path, camera):
     seq = tmp_path / "drive" / "train"
     synth.write_sequence(seq, camera, frames=6, size=(64, 96), progress=False, pan_deg=8.0, nod_deg=3.0)
     return bench, bench.load(seq)
+
+
+def test_ray_learning_size_option_parses_hxw_and_refuses_other_sizes_in_one_line(capsys):
+    # bench/ray_learning.py --size 128x192 renders its drive at that size; a size the depth network cannot
+    # take (not a multiple of 32) or not HxW at all is argparse's one-line error naming what was expected
+    bench = _module("ray_learning", "bench")
+    parser = bench.drive_arguments(argparse.ArgumentParser())
+    assert parser.parse_args([]).size == [64, 96]
+    assert parser.parse_args(["--size", "128x192"]).size == [128, 192]
+    for bad, expected in (("65x96", "multiples of 32"), ("128", "HxW"), ("0x96", "positive")):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["--size", bad])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert expected in err[-1] and bad.split("x")[0] in err[-1], err
 
 
 def test_ray_learning_moves_the_radial_camera_towards_the_mirror_with_true_depth_and_pose(tmp_path):
