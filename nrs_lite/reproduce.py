@@ -437,12 +437,20 @@ def aggregate(results: list[dict]) -> dict:
     return out
 
 
+# a run whose Abs Rel is within 1 % of the median-scaled constant depth's learned no depth: a depth map
+# that collapsed to a constant scores the constant's Abs Rel up to rounding (0.9999x in a failed
+# catadioptric seed), while the worst run that learned depth here is at 0.81x (the catadioptric pinhole)
+NO_DEPTH_RATIO = 0.99
+
+
 def no_depth_seeds(results: list[dict]) -> list[list]:
     """[seed, Abs Rel, constant depth's Abs Rel] of each seed whose depth is no better than a
-    median-scaled constant (``abs_rel_vs_constant >= 1``): a run that learned no depth (e.g. depth run
-    to max_depth, docs/learning_the_ray_surface.md), which a table must not pass off as a baseline."""
+    median-scaled constant (``abs_rel_vs_constant >= NO_DEPTH_RATIO``): a run that learned no depth
+    (e.g. depth run to max_depth, or a constant map, docs/learning_the_ray_surface.md), which a table
+    must not pass off as a baseline."""
     return [[int(r["config"].get("seed", 0)), r["depth"]["abs_rel"], r["depth_constant"]["abs_rel"]]
-            for r in results if r.get("abs_rel_vs_constant") is not None and r["abs_rel_vs_constant"] >= 1.0]
+            for r in results
+            if r.get("abs_rel_vs_constant") is not None and r["abs_rel_vs_constant"] >= NO_DEPTH_RATIO]
 
 
 def check_targets(targets: list, rows: list[dict]) -> list[dict]:

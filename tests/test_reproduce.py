@@ -363,6 +363,10 @@ def test_runs_no_better_than_constant_depth_are_named():
     runs = [result(0, 1.296, 1.227), result(1, 0.402, 1.227), result(2, 1.227, 1.227)]
     assert reproduce.no_depth_seeds(runs) == [[0, 1.296, 1.227], [2, 1.227, 1.227]]
     assert reproduce.no_depth_seeds(runs[1:2]) == []
+    # a depth map collapsed to a constant scores the constant's Abs Rel up to rounding (the catadioptric
+    # radial camera's seed 3: 0.54993 against 0.54998); the catadioptric pinhole learned some depth (0.81x)
+    assert reproduce.no_depth_seeds([result(3, 0.54993, 0.54998)]) == [[3, 0.54993, 0.54998]]
+    assert reproduce.no_depth_seeds([result(4, 0.446, 0.550)]) == []
     assert reproduce.no_depth_seeds([{"config": {}, "pose": {"ate": 0.1}}]) == []  # no depth evaluated
 
 
@@ -400,7 +404,7 @@ def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path,
     for table_lines in (md.split("Per seed")[0], md.split("Per seed")[1].split("Median")[0], median):  # headers and separators agree
         bars = [line.count("|") for line in table_lines.splitlines() if line.startswith("|")]
         assert bars and len(set(bars)) == 1, bars
-    failed = [m["config"]["seed"] for m in per_seed if m["abs_rel_vs_constant"] >= 1.0]  # 2 steps: may learn nothing
+    failed = [m["config"]["seed"] for m in per_seed if m["abs_rel_vs_constant"] >= reproduce.NO_DEPTH_RATIO]  # 2 steps: may learn nothing
     assert [f[0] for f in row["no_depth_seeds"]] == failed
     assert ("Runs that learned no depth" in md) == bool(failed)
     assert all(f"(`pinhole_dummy`), seed {k}: Abs Rel" in md for k in failed)
