@@ -39,7 +39,9 @@ lr 2e-4): told the rays (``--target rays``) it leaves the template's 38.8 degree
 and 0.4 at 400; from the photometric loss with true depth and pose, 12.3 at step 50 and 9.9 at 400 (the
 grid at lr 0.05: 3.9); at ``--lr 1e-3`` 8.2 at step 50 and 6.0-7.3 from step 200 (session 37). Session 39: ``--center surface``
 9.5 at 400 (the window is not the floor); ``--widths 2`` 6.3-7.0 over steps 200-400, ``--widths 3``
-6.5-7.9; ``--widths 2 --lr 1e-3`` 4.6-5.7 from step 250. In joint training the same decoder ends
+6.5-7.9; ``--widths 2 --lr 1e-3`` 4.6-5.7 from step 250. Session 40: the same at ``--size 128x192``
+(``--center surface``: 6.7-8.7 against 6.4-8.1 at 64x96) and over ``--steps 1600`` (4.8-5.9 from step
+800); the error sits in the far upper half of the image. In joint training the same decoder ends
 26-35 degrees off (README, fisheye table).
 
 Prints, per width (in ray pitches), the mean / median angular error to the true rays every 50
