@@ -439,7 +439,7 @@ def aggregate(results: list[dict]) -> dict:
 
 # a run whose Abs Rel is within 1 % of the median-scaled constant depth's learned no depth: a depth map
 # that collapsed to a constant scores the constant's Abs Rel up to rounding (0.9999x in a failed
-# catadioptric seed), while the worst run that learned depth here is at 0.81x (the catadioptric pinhole)
+# catadioptric seed), while a poor depth that was learned, the catadioptric pinhole's, is at 0.81x
 NO_DEPTH_RATIO = 0.99
 
 
