@@ -94,7 +94,7 @@ def drive_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The ``--threads``, ``--camera``, ``--size`` and ``--data`` options of the benches on this drive."""
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--camera", default="fisheye", choices=CAMERAS, help="the drive's camera")
-    ap.add_argument("--size", type=parse_size, default=[64, 96],
+    ap.add_argument("--size", type=parse_size, default=SPEC["size"],
                     help="the drive's image size HxW (default 64x96; the same street, poses and camera)")
     ap.add_argument("--data", default=None, help="where the drive is rendered (default data/synthetic/bench_<camera>_<size>_t60_pan8_nod3)")
     return ap
@@ -104,7 +104,7 @@ def open_drive(args):
     """Set the thread count, render the drive where it is missing (resumable) and :func:`load` it."""
     torch.set_num_threads(args.threads)
     camera = getattr(args, "camera", "fisheye")
-    h, w = getattr(args, "size", [64, 96])
+    h, w = getattr(args, "size", SPEC["size"])
     root = Path(args.data or f"data/synthetic/bench_{camera}_{h}x{w}_t60_pan8_nod3")
     generate_synthetic(root, dict(SPEC, camera=camera, size=[h, w]))
     return load(root / "train")
