@@ -78,7 +78,8 @@ model:
   ray_radial_center: null  # ray_residual: radial: null / learned = the centre is learned too; template = held at the
                          # template's (null defaults keep finished reproduce rows' config hashes)
   ray_radial_projection: null  # ray_residual: radial, experimental: null / softmax = eq. 10 onto its rays; analytic =
-                         # the camera's closed-form projection (model.RadialCamera), as an oracle's analytic model
+                         # the camera's closed-form projection (model.RadialCamera), as an oracle's analytic model;
+                         # template_analytic = closed form while lambda_r is 0 (the template alone), eq. 10 from the blend on
   ray_grid_symmetry: null  # ray_residual: grid, experimental: vertical = the residual of row v is that of row H-1-v
                          # with y negated (a camera symmetric about its horizontal centre line); null = none
   window_center: null    # where the k x k association windows sit (ray surfaces): null = template, where the

@@ -47,6 +47,8 @@ CAMERA_MODES = ("pinhole_known", "pinhole_dummy", "pinhole_learned", "template_k
 #: modes whose rays are a (template or learned) ray surface projected with the softmax (eq. 10)
 RAY_MODES = ("template_known", "nrs_known", "nrs_dummy")
 POSE_ORDERS = ("pair", "temporal")  # model.pose_order, see NRSModel.pose
+#: model.ray_radial_projection (null = softmax): how a learned radial camera projects (NRSModel._camera)
+RADIAL_PROJECTIONS = ("softmax", "analytic", "template_analytic")
 _ANALYTIC = ("pinhole", "kannala_brandt", "unified")
 
 
@@ -368,13 +370,15 @@ class NRSModel(nn.Module):
                                          knots=16 if self.config.get("ray_radial_knots") is None else self.config["ray_radial_knots"],
                                          center=self.config.get("ray_radial_center") or "learned")
         # ray_radial_projection: null / softmax = eq. 10 onto the radial camera's rays (blended in as a
-        # residual); analytic = its closed-form projection (RadialCamera), blended in parameter space
+        # residual); analytic = its closed-form projection (RadialCamera), blended in parameter space;
+        # template_analytic = closed form while lambda_r is 0 (the camera is still the template), eq. 10 after
         self.radial_projection = self.config.get("ray_radial_projection") or "softmax"
-        if self.radial_projection not in ("softmax", "analytic"):
-            raise ConfigError(f"model.ray_radial_projection: expected null, 'softmax' or 'analytic', got {self.radial_projection!r}")
-        if self.radial_projection == "analytic" and self.ray_radial is None:
-            raise ConfigError(f"model.ray_radial_projection: analytic needs camera_mode nrs_dummy/nrs_known with "
-                              f"ray_residual: radial, got camera_mode {mode!r}, ray_residual {residual!r}")
+        if self.radial_projection not in RADIAL_PROJECTIONS:
+            raise ConfigError(f"model.ray_radial_projection: expected null or one of {RADIAL_PROJECTIONS}, "
+                              f"got {self.radial_projection!r}")
+        if self.radial_projection != "softmax" and self.ray_radial is None:
+            raise ConfigError(f"model.ray_radial_projection: {self.radial_projection} needs camera_mode nrs_dummy/nrs_known "
+                              f"with ray_residual: radial, got camera_mode {mode!r}, ray_residual {residual!r}")
         self.grid_symmetry = self.config.get("ray_grid_symmetry")
         if self.grid_symmetry not in (None, "vertical"):
             raise ConfigError(f"model.ray_grid_symmetry: expected null or 'vertical', got {self.grid_symmetry!r}")
@@ -491,7 +495,8 @@ class NRSModel(nn.Module):
                 r = F.interpolate(self.ray_grid.to(dtype), size=(H, W), mode="bilinear", align_corners=True)
                 if self.grid_symmetry == "vertical":  # the residual of row v is that of row H-1-v with y negated
                     r = 0.5 * (r + r.flip(-2) * r.new_tensor([1.0, -1.0, 1.0]).view(1, 3, 1, 1))
-            elif self.radial_projection == "analytic" or radial_analytic:
+            elif (self.radial_projection == "analytic" or radial_analytic
+                  or (self.radial_projection == "template_analytic" and float(self.lambda_r) == 0.0)):
                 return RadialCamera(self.ray_radial, self.lambda_r.to(dtype), flipped, dtype)
             else:  # Q_r = radial camera - template, blended in by lambda_r
                 r = self.ray_radial(dtype) - q0[:1]

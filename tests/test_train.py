@@ -16,7 +16,7 @@ import pytest
 import torch
 import yaml
 
-from nrs_lite import losses, poses, projection, warp
+from nrs_lite import cameras, losses, poses, projection, warp
 from nrs_lite.checks import is_int, is_number
 from nrs_lite.model import CAMERA_MODES, NRSModel, flip_pose, flip_rays
 from nrs_lite.train import ConfigError, Trainer, flip_batch, generate_synthetic, load_checkpoint, load_config
@@ -627,6 +627,40 @@ def test_analytic_radial_projection_trains_the_camera_without_the_softmax(monkey
     with pytest.raises(ConfigError) as info:
         load_config(None, {"schedules.radial_analytic_from": 1.5})
     assert "radial_analytic_from" in _one_line(info.value)
+
+
+def test_template_analytic_projects_the_template_in_closed_form_until_the_blend():
+    # model.ray_radial_projection: template_analytic -- while lambda_r is 0 the camera is the template
+    # itself, projected in closed form (the pinhole's flow); from the blend on, eq. 10 onto its rays
+    from nrs_lite.model import RadialCamera
+
+    H, W = 32, 64
+    cfg = {"camera_mode": "nrs_dummy", "height": H, "width": W, "ray_residual": "radial",
+           "ray_radial_projection": "template_analytic"}
+    model = NRSModel(cfg)
+    target, contexts = torch.rand(2, 3, H, W), torch.rand(2, 2, 3, H, W)
+    sched = {"lambda_r": 0.0, "temperature": 1e-4, "window": 9}
+    calls = []
+    real = projection.softmax_project
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(projection, "softmax_project", counted)
+        out = model(target, contexts, sched)
+        assert isinstance(out["pred"]["camera"], RadialCamera) and not calls and torch.isfinite(out["loss"])
+        # the template's closed form is its pinhole: the same pixels for the same points
+        points = 5.0 * model.template[:, :, ::4, ::4] + torch.tensor([0.2, -0.1, 0.3]).view(1, 3, 1, 1)
+        uv, ok = out["pred"]["camera"].project(points.expand(2, 3, H // 4, W // 4).contiguous())
+        uv0, ok0 = out["pred"]["template"].project(points.expand(2, 3, H // 4, W // 4).contiguous())
+        assert bool((ok == ok0).all()) and torch.allclose(uv[ok], uv0[ok], atol=1e-3)
+        out = model(target, contexts, dict(sched, lambda_r=0.5))
+        assert isinstance(out["pred"]["camera"], cameras.RaySurface) and calls
+    with pytest.raises(ConfigError) as info:
+        NRSModel(dict(cfg, ray_residual="decoder"))
+    assert "template_analytic" in _one_line(info.value)
 
 
 def test_vertically_symmetric_grid_mirrors_rows_about_the_centre_line():
