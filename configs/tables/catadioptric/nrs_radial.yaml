@@ -7,6 +7,10 @@
 # camera has moved out to the rim by then, and the cut kernel no longer pulls the ring's edges in
 # (three seeds, 2026-12-20: snippet ATE 0.036 / 0.040 / 0.057 against 0.042 / 0.044 / 0.072 without,
 # rays 9.9 / 8.8 / 8.0 degrees median against 15.2 / 11.9 / 10.9; docs/learning_the_ray_surface.md).
+# Until the blend (steps 0-250) the camera is the template, projected in closed form
+# (model.ray_radial_projection: template_analytic): through eq. 10 one seed of five learned no depth
+# (snippet ATE 0.924); so, five seeds 2026-12-24: 0.029 / 0.036 / 0.041 / 0.022 / 0.034, median 0.225x the
+# pinhole, against 0.039 / 0.042 / 0.066 / 0.924 / 0.028 (0.278x) with the template through eq. 10.
 out: results/catadioptric/nrs_radial/run
 data:
   root: data/synthetic/tables/catadioptric_64x96_t160_v24_s0_pan8_nod3   # the folder reproduce derives from data.synthetic
@@ -22,6 +26,7 @@ data:
 model:
   camera_mode: nrs_dummy
   ray_residual: radial
+  ray_radial_projection: template_analytic
 train:
   steps: 1000
   checkpoint_every: 100
