@@ -246,6 +246,10 @@ class RadialCamera(cameras.Camera):
     Measured (docs/learning_the_ray_surface.md, session 24): from the blend on, the fisheye camera
     learns far slower than through eq. 10's wide ray kernel (15.6 against ~2-3 degrees at the end);
     switched in at 50 % (``schedules.radial_analytic_from``) it trains faster, with no better depth.
+    With ``ray_radial_projection: template_analytic`` it is used only while lambda_r is 0, i.e. as the
+    template's own pinhole; on the catadioptric drive that start learned in five seeds of five, where
+    the template through eq. 10 lost one seed's depth (on the fisheye it lost seed 0's instead; docs,
+    session 41).
     """
 
     model = "radial_learned"
