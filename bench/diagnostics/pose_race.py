@@ -11,6 +11,11 @@ Measured (docs/learning_the_ray_surface.md, "Auto-masking at the start confirms 
 the fisheye oracle of the fast profile (400 steps on 60 frames) had its translation reversed for both
 contexts from step 2 on (cosine -0.96, -1.00 at 20) and never turned; without auto-masking for the
 first 20 steps (``train.automask_from: 20``) it pointed the right way from step 2 (0.84, 0.98 at 20).
+Session 42 ("The catadioptric radial row on a second machine"): the probe leaves the run as it is (the
+same ``losses.csv`` bit for bit with and without it); the fisheye radial row with its template in
+closed form (``model.ray_radial_projection=template_analytic``) had seed 0's translation reversed in
+every frame over steps 50-300 and right at 400, while the catadioptric radial row's pointed the right
+way from step 50.
 """
 
 from __future__ import annotations
