@@ -247,9 +247,9 @@ class RadialCamera(cameras.Camera):
     learns far slower than through eq. 10's wide ray kernel (15.6 against ~2-3 degrees at the end);
     switched in at 50 % (``schedules.radial_analytic_from``) it trains faster, with no better depth.
     With ``ray_radial_projection: template_analytic`` it is used only while lambda_r is 0, i.e. as the
-    template's own pinhole; on the catadioptric drive that start learned in five seeds of five, where
-    the template through eq. 10 lost one seed's depth (on the fisheye it lost seed 0's instead; docs,
-    session 41).
+    template's own pinhole; on the catadioptric drive that start learned in 11 runs of 11 over two
+    machines, where the template through eq. 10 lost one run's depth in five; on the fisheye it lost
+    two runs' depth in four (eq. 10: none in five; docs, sessions 41-42).
     """
 
     model = "radial_learned"
