@@ -2,6 +2,8 @@
 
     python data_scripts/make_synthetic.py --camera fisheye --frames 200 --size 96x128 --seed 0 --out data/synth
     python data_scripts/make_synthetic.py --preset multifov-lite --frames 200 --out data/multifov
+    python data_scripts/make_synthetic.py --camera fisheye --frames 240 --size 64x96 --start 300 \
+        --pan-deg 8 --nod-deg 3 --out data/heldout/fisheye      # a table's held-out drive, ten times as long
 
 --camera writes one sequence into OUT; --preset multifov-lite writes OUT/pinhole, OUT/fisheye and
 OUT/catadioptric (one drive, three cameras). The output follows the on-disk sequence format
@@ -27,6 +29,8 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="96x128", help="HxW in pixels (default 96x128)")
     p.add_argument("--seed", type=int, default=0, help="scene/drive seed (default 0)")
     p.add_argument("--fps", type=float, default=10.0, help="frame rate (default 10)")
+    p.add_argument("--start", type=float, default=0.0,
+                   help="metres along the street where the drive starts (default 0; the tables' held-out drives: 300)")
     p.add_argument("--supersample", type=int, default=2, help="sub-pixel rays per axis (default 2)")
     p.add_argument("--pan-deg", type=float, default=0.0,
                    help="camera pans (yaw) by +- this many degrees; rotation makes the camera model observable")
@@ -38,7 +42,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         size = synth.parse_size(a.size)
-        kw = dict(frames=a.frames, size=size, seed=a.seed, fps=a.fps, supersample=a.supersample,
+        kw = dict(frames=a.frames, size=size, seed=a.seed, fps=a.fps, start=a.start, supersample=a.supersample,
                   progress=not a.quiet, pan_deg=a.pan_deg, nod_deg=a.nod_deg,
                   look_phase_deg=a.look_phase_deg)
         if a.camera:

@@ -329,6 +329,8 @@ def drive(scene: Scene, n_frames: int, fps: float = 10.0, start: float = 0.0, pa
         raise ValueError(f"expected n_frames to be a positive int, got {n_frames!r}")
     if not fps > 0:
         raise ValueError(f"expected fps > 0, got {fps!r}")
+    if not start >= 0:  # (NaN fails too) the street begins at z = 0 for the car
+        raise ValueError(f"expected start >= 0 m along the street, got {start!r}")
     g = torch.Generator().manual_seed(scene.seed + 1)
     ph = (torch.rand(8, generator=g, dtype=torch.float64) * 2 * math.pi).tolist()
     t = torch.arange(n_frames, dtype=torch.float64) / fps

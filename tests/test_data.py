@@ -113,6 +113,30 @@ def test_interrupted_generation_resumes_to_identical_files(tmp_path, monkeypatch
     assert len(data.read_poses(part / "poses.txt")) == 5 and "rgb/000004.png" in after
 
 
+def test_make_synthetic_start_renders_a_longer_held_out_drive(tmp_path, capsys):
+    """--start 300 continues the tables' held-out drive (train.generate_synthetic's "val"): its first
+    frames are that drive's files, byte for byte (bench/diagnostics/heldout_drive.py relies on it)."""
+    from nrs_lite import train
+
+    spec = {"camera": "pinhole", "size": [24, 32], "train_frames": 1, "val_frames": 2, "pan_deg": 8.0, "nod_deg": 3.0}
+    train.generate_synthetic(tmp_path / "table", spec)
+    out = tmp_path / "long"
+    assert _script().main(["--camera", "pinhole", "--frames", "3", "--size", "24x32", "--start", "300",
+                           "--pan-deg", "8", "--nod-deg", "3", "--out", str(out), "--quiet"]) == 0
+    val = tmp_path / "table" / "val"
+    for name in ("rgb/000000.png", "rgb/000001.png", "depth/000000.npy", "depth/000001.npy"):
+        assert (out / name).read_bytes() == (val / name).read_bytes(), name
+    assert (out / "poses.txt").read_text().splitlines()[:2] == (val / "poses.txt").read_text().splitlines()
+    assert json.loads((out / "meta.json").read_text())["start_m"] == 300.0
+    train_poses = data.read_poses(tmp_path / "table" / "train" / "poses.txt")
+    assert float(data.read_poses(out / "poses.txt")[0, 2, 3] - train_poses[0, 2, 3]) == pytest.approx(300.0, abs=1.0)
+    with pytest.raises(SystemExit):
+        _script().main(["--camera", "pinhole", "--start", "-5", "--out", str(tmp_path / "bad")])
+    assert "expected start >= 0 m along the street, got -5.0" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="expected start >= 0 m"):
+        synth.drive(synth.urban_canyon(0), 3, start=float("nan"))
+
+
 def test_frames_selection_stride_and_split(tmp_path):
     synth.write_sequence(tmp_path / "s", "pinhole", 6, SIZE, progress=False)
     train, val = data.split_indices(6, 1 / 3, seed=0)

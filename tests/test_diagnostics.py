@@ -4,6 +4,7 @@ import argparse
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nrs_lite import synth
@@ -460,3 +461,46 @@ def test_pose_rotation_learns_the_turn_when_handed_the_true_translation(tmp_path
         pose_rotation.run(data, 1, given="rotation")
     with pytest.raises(ValueError, match="depth_scale: expected a positive factor, got 0"):
         pose_rotation.run(data, 1, depth_scale=0)
+
+
+def test_heldout_drive_evaluates_every_seed_on_a_longer_drive_that_extends_the_tables(tmp_path, capsys, monkeypatch):
+    # bench/diagnostics/heldout_drive.py on a tiny fisheye table (2 steps, 6 held-out frames, two seeds):
+    # every seed's checkpoint is evaluated on a 9-frame drive from the same start; its first frames are the
+    # table's held-out drive, so the table's own numbers come back from them exactly; the targets are
+    # printed on both drives from the metrics on disk; a rerun reuses them; too few frames is an error
+    from test_reproduce import TINY
+
+    from nrs_lite import evaluate, reproduce
+
+    monkeypatch.delenv("NRS_FAST", raising=False)
+    results, data = tmp_path / "results", tmp_path / "data"
+    assert reproduce.main(["--table", "fisheye", "--rows", "pinhole_dummy", "nrs_dummy", "oracle", "--seeds", "2",
+                           "--results", str(results), "--data-dir", str(data), "--no-figures"] + TINY) == 0
+    mod = _module("heldout_drive")
+    args = ["--table", "fisheye", "--results", str(results), "--frames", "9", "--data-dir", str(tmp_path / "long"), "--quiet"]
+    capsys.readouterr()
+    assert mod.main(args) == 0
+    out = capsys.readouterr().out
+    longer = {}
+    for row in ("pinhole_dummy", "nrs_dummy", "oracle"):
+        for name in (row, f"{row}-seed1"):
+            own = reproduce._read_json(results / "fisheye" / name / "metrics.json")
+            longer[name] = reproduce._read_json(results / "fisheye" / name / "heldout9" / "metrics.json")
+            assert longer[name]["n_frames"] > own["n_frames"]
+        assert f"{row:16s} seeds 0,1 " in out
+    [folder] = (tmp_path / "long").glob("fisheye_32x64_s0_vs300_pan8_nod3_f9")
+    own = reproduce._read_json(results / "fisheye" / "oracle-seed1" / "metrics.json")
+    again = evaluate.evaluate(results / "fisheye" / "oracle-seed1" / "run" / "checkpoint.pt", folder,
+                              frames=f"0:{own['n_frames']}", progress=False)
+    assert again["depth"]["abs_rel"] == own["depth"]["abs_rel"]  # the table's frames, the table's number
+    ratio = (np.median([longer[n]["depth"]["abs_rel"] for n in ("nrs_dummy", "nrs_dummy-seed1")])
+             / np.median([longer[n]["depth"]["abs_rel"] for n in ("oracle", "oracle-seed1")]))
+    line = next(x for x in out.splitlines() if "within 1.15x of the oracle [nrs_dummy]" in x)
+    assert line.split("->")[1].strip().startswith(f"{ratio:.3f}x"), (line, ratio)
+
+    def no_evaluation(*a, **k):
+        raise AssertionError("evaluated again")
+    monkeypatch.setattr(evaluate, "evaluate", no_evaluation)
+    assert mod.main(args) == 0 and capsys.readouterr().out == out
+    with pytest.raises(ValueError, match="expected at least the table's 6 held-out frames, got 3"):
+        mod.main(args[:5] + ["3"] + args[6:])
