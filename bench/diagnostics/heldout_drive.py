@@ -14,10 +14,12 @@ the held-out frames play no part in training, so the checkpoints are the table's
     # the longer drive alone: data_scripts/make_synthetic.py --camera fisheye --frames 240 --size 64x96
     #     --start 300 --pan-deg 8 --nod-deg 3 --out data/heldout/fisheye
 
-Measured (docs/learning_the_ray_surface.md, "The fisheye and pinhole tables on a ten times longer
-held-out drive", session 44; the second machine's numerical path, seeds 0-4, 239 frames): the seeds'
-spread narrows for every row, and the fisheye ratios move away from the 0.5x target, the true
-camera's included.
+Measured (docs/learning_the_ray_surface.md, "The tables on a ten times longer held-out drive",
+session 44; the second machine's numerical path, five seeds): the fisheye radial camera goes from
+1.22x to 1.035x the oracle's Abs Rel and the oracle from 0.49x to 0.59x the pinhole's; the
+catadioptric radial camera's snippet ATE from 0.193x to 0.346x the pinhole's. Per 17 m window the
+table's stretch is the one most favourable to the true fisheye camera and to the learned
+catadioptric one.
 """
 
 from __future__ import annotations
