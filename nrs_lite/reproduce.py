@@ -776,7 +776,10 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
     kind = rows[0].get("depth_kind") if rows else ""
     lines += [
         f"- data: {summary['data']} {syn.get('camera', '')} ({data_line}); training on the other sequences, "
-        f"evaluation on the held-out `{summary['config']['data'].get('val_sequence')}` drive",
+        f"evaluation on the held-out `{summary['config']['data'].get('val_sequence')}` drive"
+        + (f" (the same street from {float(syn.get('val_start', 300.0)):g} m on; one stretch of it: "
+           "`bench/diagnostics/heldout_drive.py` evaluates the same checkpoints on a drive ten times as long)"
+           if syn else ""),
         f"- resolution: {size.get('height')}x{size.get('width')}; steps: {', '.join(map(str, steps))} "
         f"(batch {rows[0].get('batch_size', '') if rows else ''}); wall time: {summary['wall_s'] / 60:.1f} min "
         "(training + evaluation, all rows)",

@@ -103,6 +103,7 @@ def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monke
     mean_odom = {r["snippet_ate_mean_odometry"] for r in table["rows"]}
     assert len(mean_odom) == 1 and f'"Mean Odom." baseline) scores {reproduce._fmt(mean_odom.pop())}\n' in md
     assert f"software: torch {torch.__version__} " in md
+    assert "held-out `val` drive (the same street from 300 m on; one stretch of it: `bench/diagnostics/heldout_drive.py`" in md
     # the table's targets, on the rows it has: the oracle and the radial camera are not in this one
     ratio = [t for t in table["targets"] if t["metric"] == "abs_rel"]
     assert [(t["row"], t["over"]) for t in ratio] == [("nrs_dummy", "pinhole_dummy")]
