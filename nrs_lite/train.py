@@ -237,9 +237,21 @@ def generate_synthetic(root, spec: dict) -> None:
         synth.write_sequence(root / name, camera=camera, frames=n_train, size=(h, w), seed=seed, start=0.0,
                              look_phase_deg=360.0 * k / drives, **look)
     if n_val > 0:
-        # the held-out drive: the same street further on, frames never seen in training
-        synth.write_sequence(root / "val", camera=camera, frames=n_val, size=(h, w), seed=seed,
-                             start=float(spec.get("val_start", 300.0)), **look)
+        write_held_out_drive(root / "val", spec)
+
+
+def write_held_out_drive(out, spec: dict, frames: int | None = None, progress: bool = True) -> Path:
+    """The held-out drive of ``data.synthetic`` ``spec``: the same street from ``val_start`` (300 m) on,
+    frames never seen in training; ``frames`` (default ``val_frames``) longer continues the same drive
+    (its first frames do not depend on its length: bench/diagnostics/heldout_drive.py)."""
+    from nrs_lite import synth
+
+    h, w = (int(x) for x in spec.get("size", (64, 96)))
+    return synth.write_sequence(out, camera=spec.get("camera", "fisheye"),
+                                frames=int(spec.get("val_frames", 24)) if frames is None else frames,
+                                size=(h, w), seed=int(spec.get("seed", 0)), start=float(spec.get("val_start", 300.0)),
+                                progress=progress, pan_deg=float(spec.get("pan_deg", 0.0)),
+                                nod_deg=float(spec.get("nod_deg", 0.0)))
 
 
 def make_datasets(cfg: dict, root: Path):

@@ -3,7 +3,7 @@ folder evaluated again on a longer drive that starts where the table's held-out 
 
 A synthetic table evaluates on its ``val_frames`` (24) held-out frames: about 17 m of street, 300 m
 past the training drive. This renders the same drive (same street, camera, size and look-around,
-``synth.write_sequence`` with ``start = val_start``) with ``--frames`` frames (default 240, about
+``train.write_held_out_drive``, from ``val_start``) with ``--frames`` frames (default 240, about
 170 m), whose first 24 frames are the table's held-out drive byte for byte, evaluates every seed's
 checkpoint on it (``nrs_lite.evaluate``; ``<row>/heldout<N>/metrics.json`` beside the row's own), and
 prints per row the seeds' Abs Rel on both drives and their medians, then the table's targets
@@ -25,13 +25,14 @@ catadioptric one.
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import statistics
 from pathlib import Path
 
 import yaml
 
-from nrs_lite import evaluate, reproduce, synth
+from nrs_lite import evaluate, reproduce, train
 
 METRICS = ("abs_rel", "abs_rel_z", "snippet_ate_mean")
 
@@ -63,18 +64,15 @@ def longer_drive(spec: dict, frames: int, data_dir: Path, progress: bool = True)
     if frames < n_val:
         raise ValueError(f"--frames: expected at least the table's {n_val} held-out frames, got {frames}")
     h, w = (int(x) for x in spec.get("size", (64, 96)))
-    camera, seed, start = spec.get("camera", "fisheye"), int(spec.get("seed", 0)), float(spec.get("val_start", 300.0))
-    look = {"pan_deg": float(spec.get("pan_deg", 0.0)), "nod_deg": float(spec.get("nod_deg", 0.0))}
-    folder = Path(data_dir) / (f"{camera}_{h}x{w}_s{seed}_vs{start:g}_pan{look['pan_deg']:g}_nod{look['nod_deg']:g}"
-                               f"_f{frames}")
-    return synth.write_sequence(folder, camera=camera, frames=frames, size=(h, w), seed=seed, start=start,
-                                progress=progress, **look)
+    name = (f"{spec.get('camera', 'fisheye')}_{h}x{w}_s{int(spec.get('seed', 0))}_vs{float(spec.get('val_start', 300.0)):g}"
+            f"_pan{float(spec.get('pan_deg', 0.0)):g}_nod{float(spec.get('nod_deg', 0.0)):g}_f{frames}")
+    return train.write_held_out_drive(Path(data_dir) / name, spec, frames, progress)
 
 
 def evaluate_runs(runs: dict, frames: int, data_dir: Path, progress: bool = True) -> dict:
     """{row: [(seed, table drive's metrics, longer drive's metrics), ...]}; a row's longer-drive
     metrics are reused while they are newer than its checkpoint."""
-    out = {}
+    out, drives = {}, {}  # one render (and checksum pass) per drive, not per checkpoint
     for row, seeds in runs.items():
         for seed, d in seeds:
             spec = (_config(d).get("data") or {}).get("synthetic")
@@ -85,7 +83,10 @@ def evaluate_runs(runs: dict, frames: int, data_dir: Path, progress: bool = True
             if target.is_file() and target.stat().st_mtime > checkpoint.stat().st_mtime:
                 longer = reproduce._read_json(target)
             else:
-                folder = longer_drive(spec, frames, data_dir, progress)
+                key = json.dumps(spec, sort_keys=True)
+                if key not in drives:
+                    drives[key] = longer_drive(spec, frames, data_dir, progress)
+                folder = drives[key]
                 target.parent.mkdir(parents=True, exist_ok=True)
                 longer = evaluate.evaluate(checkpoint, folder, out=target, progress=False)
             out.setdefault(row, []).append((seed, reproduce._read_json(d / "metrics.json"), longer))
