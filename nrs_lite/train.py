@@ -219,12 +219,8 @@ def generate_synthetic(root, spec: dict) -> None:
     k-th time with the look-around's phase shifted by 360 k / N degrees (``synth.drive``)."""
     from nrs_lite import synth
 
-    h, w = (int(x) for x in spec.get("size", (64, 96)))
-    seed = int(spec.get("seed", 0))
-    camera = spec.get("camera", "fisheye")
     n_train, n_val = int(spec.get("train_frames", 80)), int(spec.get("val_frames", 24))
     root = Path(root)
-    look = {"pan_deg": float(spec.get("pan_deg", 0.0)), "nod_deg": float(spec.get("nod_deg", 0.0))}
     drives = spec.get("train_drives", 1)
     if not is_int(drives) or drives < 1:
         raise ConfigError(f"data.synthetic.train_drives: expected a positive int, got {drives!r}")
@@ -234,8 +230,8 @@ def generate_synthetic(root, spec: dict) -> None:
         raise ConfigError(f"data.synthetic.train_drives: expected {drives} training drive(s) in {root}, got also "
                           f"{stale} from another setting (remove them or use another data.root)")
     for k, name in enumerate(names):  # the same street, each time another look-around
-        synth.write_sequence(root / name, camera=camera, frames=n_train, size=(h, w), seed=seed, start=0.0,
-                             look_phase_deg=360.0 * k / drives, **look)
+        synth.write_sequence(root / name, frames=n_train, start=0.0, look_phase_deg=360.0 * k / drives,
+                             **_street(spec))
     if n_val > 0:
         write_held_out_drive(root / "val", spec)
 
@@ -246,12 +242,16 @@ def write_held_out_drive(out, spec: dict, frames: int | None = None, progress: b
     (its first frames do not depend on its length: bench/diagnostics/heldout_drive.py)."""
     from nrs_lite import synth
 
+    return synth.write_sequence(out, frames=int(spec.get("val_frames", 24)) if frames is None else frames,
+                                start=float(spec.get("val_start", 300.0)), progress=progress, **_street(spec))
+
+
+def _street(spec: dict) -> dict:
+    """The ``synth.write_sequence`` arguments that every drive of ``data.synthetic`` ``spec`` shares
+    (camera, size, street seed, look-around), with configs/default.yaml's defaults."""
     h, w = (int(x) for x in spec.get("size", (64, 96)))
-    return synth.write_sequence(out, camera=spec.get("camera", "fisheye"),
-                                frames=int(spec.get("val_frames", 24)) if frames is None else frames,
-                                size=(h, w), seed=int(spec.get("seed", 0)), start=float(spec.get("val_start", 300.0)),
-                                progress=progress, pan_deg=float(spec.get("pan_deg", 0.0)),
-                                nod_deg=float(spec.get("nod_deg", 0.0)))
+    return {"camera": spec.get("camera", "fisheye"), "size": (h, w), "seed": int(spec.get("seed", 0)),
+            "pan_deg": float(spec.get("pan_deg", 0.0)), "nod_deg": float(spec.get("nod_deg", 0.0))}
 
 
 def make_datasets(cfg: dict, root: Path):
