@@ -46,7 +46,8 @@ from nrs_lite.train import Trainer, load_config
 
 FAST = os.environ.get("NRS_FAST") == "1"
 ROOT = Path(nrs_lite.__file__).resolve().parent.parent
-RUN = Path(tempfile.mkdtemp(prefix="nrs_05_"))
+_RUN_DIR = tempfile.TemporaryDirectory(prefix="nrs_05_")  # removed, checkpoints and all, when the kernel exits
+RUN = Path(_RUN_DIR.name)
 torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
 
 overrides = {"out": str(RUN / "nrs_dummy"), "train.progress": False}

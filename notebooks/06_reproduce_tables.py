@@ -124,7 +124,8 @@ print("noisy:", round(metrics.snippet_ate(gt_xyz, noisy), 4))
 
 # %%
 if FAST:  # a few steps on tiny images, in a temporary folder
-    RESULTS = Path(tempfile.mkdtemp(prefix="nrs_tables_"))
+    _RESULTS_DIR = tempfile.TemporaryDirectory(prefix="nrs_tables_")  # removed when the kernel exits
+    RESULTS = Path(_RESULTS_DIR.name)
     OVERRIDES = ["train.steps=2", "train.batch_size=2", "data.synthetic.size=[32,64]"]
     OVERRIDES += ["data.synthetic.train_frames=5", "data.synthetic.val_frames=6", "train.progress=false"]
     OVERRIDES += ["schedules.window.start=5", "schedules.window.end=5"]

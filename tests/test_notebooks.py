@@ -2,7 +2,8 @@
 
 Each notebook runs twice: the full version and the student version (solution cells removed and
 skipped). A notebook with a failing cell fails its test; ``test_harness_fails_on_broken_notebook``
-proves it on a notebook written here.
+proves it on a notebook written here. A notebook that leaves files in its temporary folder fails
+too (training runs write checkpoints of ~200 MB each).
 """
 
 import os
@@ -23,10 +24,16 @@ def test_there_are_notebooks():
 @pytest.mark.parametrize("source", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook(source, version, tmp_path, monkeypatch):
     monkeypatch.setenv("NRS_FAST", "1")
+    scratch = tmp_path / "tmp"  # the kernel's temporary folder: it must be empty again when the kernel exits
+    scratch.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch))
     nb = notebook_tools.to_ipynb(source, tmp_path, student=version == "student")
     error = notebook_tools.execute(nb, timeout=TIMEOUT)
     if error:
         pytest.fail(error, pytrace=False)
+    # torch makes its (shared, reused) compile-cache folder torchinductor_<user> there on import
+    left = sorted(p.name for p in scratch.iterdir() if not p.name.startswith("torchinductor_"))
+    assert not left, f"{source.name}: temporary files left behind after the kernel exited: {left}"
 
 
 BROKEN = """# %% [markdown]
