@@ -682,9 +682,11 @@ def run_parallel(plans: list[Plan], jobs: int, figures: bool = True) -> list[str
     pending = {name: {(r["id"], cfg["seed"]) for r, cfg in plan.runs()} for name, plan in by_name.items()}
     done = {name: {} for name in by_name}
     failed, t0 = [], time.perf_counter()
-    _log(f"reproduce: {len(work)} rows in {jobs} processes of {threads} thread(s) each")
+    workers = max(1, min(jobs, len(work)))  # as many at once as there are rows, at most --jobs
+    rows, procs = f"{len(work)} row" + "s" * (len(work) != 1), f"{workers} process" + "es" * (workers != 1)
+    _log(f"reproduce: {rows} in {procs} of {threads} thread{'s' * (threads != 1)} each")
     ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no forked torch state
-    pool = ctx.Pool(jobs, initializer=_worker_init, initargs=(threads,), maxtasksperchild=1)
+    pool = ctx.Pool(workers, initializer=_worker_init, initargs=(threads,), maxtasksperchild=1)
     try:
         for n, (name, row, seed, res, error) in enumerate(pool.imap_unordered(_row_job, work), 1):
             tag = row.get("tag", row["id"])
