@@ -401,6 +401,22 @@ class Plan(NamedTuple):
                 yield (r if k == 0 else {**r, "tag": f"{r['id']} seed {cfg['seed']}"}), cfg
 
 
+SEED_FOLDER = "{row}-seed{seed}"  # a row's later training seeds, beside its own folder
+
+
+def seed_folder_name(row: str, seed: int) -> str:
+    """The folder name of training seed ``seed`` of row folder ``row`` (``<row>-seed<k>``)."""
+    return SEED_FOLDER.format(row=row, seed=int(seed))
+
+
+def parse_seed_folder(name: str) -> tuple[str, int | None]:
+    """(row, seed) of a row folder's name: ``nrs_dummy-seed2`` -> ("nrs_dummy", 2), the row's own
+    folder ``nrs_dummy`` -> ("nrs_dummy", None) (its seed is its config's); the inverse of
+    :func:`seed_folder_name`."""
+    row, sep, seed = name.rpartition("-seed")
+    return (row, int(seed)) if sep and row and seed.isdigit() else (name, None)
+
+
 def seed_configs(cfg: dict, n: int) -> list[dict]:
     """``n`` training seeds of one row: its own config (``seed`` s, usually 0), then s+1, ... in the
     folders ``<row>-seed<s+k>`` beside it. Only the training seed changes (initialisation, batch
@@ -411,7 +427,7 @@ def seed_configs(cfg: dict, n: int) -> list[dict]:
     for s in range(base + 1, base + int(n)):
         c = copy.deepcopy(cfg)
         c["seed"] = s
-        c["out"] = str(run.parent.with_name(f"{run.parent.name}-seed{s}") / run.name)
+        c["out"] = str(run.parent.with_name(seed_folder_name(run.parent.name, s)) / run.name)
         out.append(c)
     return out
 

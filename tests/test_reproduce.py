@@ -371,6 +371,19 @@ def test_runs_no_better_than_constant_depth_are_named():
     assert reproduce.no_depth_seeds([{"config": {}, "pose": {"ate": 0.1}}]) == []  # no depth evaluated
 
 
+def test_seed_folder_names_round_trip():
+    """The one naming of a row's later seeds (reproduce writes it, diagnostics read it back)."""
+    for row, seed in (("nrs_dummy", 1), ("pinhole_dummy", 12), ("a-seed-row", 3)):
+        name = reproduce.seed_folder_name(row, seed)
+        assert name == f"{row}-seed{seed}"
+        assert reproduce.parse_seed_folder(name) == (row, seed)
+    for own in ("nrs_dummy", "oracle-fast", "nrs_dummy-seedx", "-seed2", "nrs_dummy-seed"):
+        assert reproduce.parse_seed_folder(own) == (own, None)
+    cfg = {"seed": 4, "out": "results/fisheye/oracle/run"}
+    later = reproduce.seed_configs(cfg, 3)[1:]
+    assert [reproduce.parse_seed_folder(Path(c["out"]).parent.name) for c in later] == [("oracle", 5), ("oracle", 6)]
+
+
 def test_seeds_train_each_row_several_times_and_report_mean_and_spread(tmp_path, capsys, monkeypatch):
     """--seeds 2: every row twice (training seed 0 in the row's folder, seed 1 beside it), the table
     shows the mean ± sample std of the two metrics.json; --seeds 1 is the plain table again, from the

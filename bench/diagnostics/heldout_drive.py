@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import statistics
 from pathlib import Path
 
@@ -42,14 +41,12 @@ def row_runs(results: Path, table: dict) -> dict:
     ``results``/<table>/: ``<row>`` and ``<row>-seed<k>`` folders with a checkpoint and a metrics.json
     (``-fast`` and ``-real`` folders are other data and are left out)."""
     ids = [r["id"] for r in table["rows"]]
-    pattern = re.compile(r"^(?P<row>.+?)(-seed(?P<seed>\d+))?$")
     runs = {}
     for d in sorted((results / table["name"]).glob("*")):
-        m = pattern.match(d.name)
-        if not m or m["row"] not in ids or not (d / "run" / "checkpoint.pt").is_file() or not (d / "metrics.json").is_file():
+        row, seed = reproduce.parse_seed_folder(d.name)
+        if row not in ids or not (d / "run" / "checkpoint.pt").is_file() or not (d / "metrics.json").is_file():
             continue
-        seed = int(m["seed"]) if m["seed"] else int((_config(d).get("seed") or 0))
-        runs.setdefault(m["row"], []).append((seed, d))
+        runs.setdefault(row, []).append((int(_config(d).get("seed") or 0) if seed is None else seed, d))
     return {r: sorted(runs[r]) for r in ids if r in runs}
 
 
