@@ -157,6 +157,9 @@ def check_config(cfg: dict, height: int | None = None, width: int | None = None)
     for where, value in [("train.lr_decay_at", tr.get("lr_decay_at")), ("train.ray_lr_decay_at", tr.get("ray_lr_decay_at"))] + switches:
         if value is not None and not (is_number(value) and 0 <= value <= 1):
             raise ConfigError(f"{where}: expected null or a fraction of training in [0, 1], got {value!r}")
+    ema = tr.get("ema_decay")
+    if ema is not None and not (is_number(ema) and 0 < ema < 1):
+        raise ConfigError(f"train.ema_decay: expected null or a number in (0, 1), got {ema!r}")
     start = tr.get("automask_from")
     if start is not None and (not is_int(start) or start < 0):
         raise ConfigError(f"train.automask_from: expected null or a step >= 0, got {start!r}")
@@ -360,6 +363,41 @@ class _Batches(torch.utils.data.Sampler):
         return len(self.batches)
 
 
+class WeightAverage:
+    """Exponential moving average of a model's parameters and BatchNorm running statistics, for
+    evaluation (``train.ema_decay``; Polyak averaging, as in timm's ``ModelEmaV2``). After every
+    optimiser step ``avg <- avg + w (x - avg)`` with ``w = 1 - min(decay, (1 + n) / (10 + n))`` at
+    update ``n`` (the warm-up of TensorFlow's ExponentialMovingAverage: early updates follow the
+    weights instead of holding their random start). Other buffers (the template, lambda_r, the
+    true rays) are the model's own, set by the schedules, and are not averaged."""
+
+    def __init__(self, model: torch.nn.Module, decay: float):
+        self.decay, self.updates = float(decay), 0
+        self.names = [n for n, _ in model.named_parameters()]
+        self.names += [n for n, _ in model.named_buffers() if n.endswith(("running_mean", "running_var"))]
+        state = model.state_dict()
+        self.values = [state[n].detach().clone() for n in self.names]
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        w = 1.0 - min(self.decay, (1.0 + self.updates) / (10.0 + self.updates))
+        state = model.state_dict()
+        for avg, name in zip(self.values, self.names):
+            avg.lerp_(state[name].detach(), w)
+        self.updates += 1
+
+    def state_dict(self) -> dict:
+        return {**dict(zip(self.names, self.values)), "_updates": torch.tensor(self.updates)}
+
+    def load_state_dict(self, state: dict) -> None:
+        missing = [n for n in self.names if n not in state]
+        if missing:
+            raise ValueError(f"weight average: expected every averaged tensor in the checkpoint, {missing[0]} is missing")
+        for avg, name in zip(self.values, self.names):
+            avg.copy_(state[name])
+        self.updates = int(state["_updates"])
+
+
 class Trainer:
     """Train an :class:`~nrs_lite.model.NRSModel` from a merged config (see :func:`load_config`).
 
@@ -409,6 +447,7 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.param_groups(), lr=float(tr["lr"]), betas=tuple(tr["betas"]),
                                           fused=self.device.type in ("cpu", "cuda"))
         self._base_lrs = [g["lr"] for g in self.optimizer.param_groups]
+        self.ema = None if tr.get("ema_decay") is None else WeightAverage(self.model, float(tr["ema_decay"]))
         # train.lr_decay_at: every lr x lr_decay_factor from this step on (monodepth2's step schedule)
         # train.ray_lr_decay_at: the ray group's lr alone x lr_decay_factor from this step on
         factor = 0.1 if tr.get("lr_decay_factor") is None else float(tr["lr_decay_factor"])
@@ -576,6 +615,8 @@ class Trainer:
                 group["name"] == "ray_decoder" and ray_at is not None and self.step >= ray_at)
             group["lr"] = base * factor ** decays
         self.optimizer.step()
+        if self.ema is not None:
+            self.ema.update(self.model)
         loss = out["loss"].detach()
         used = out["mask"].sum().detach().to(torch.float64)
         if self.distributed:  # log the mean loss and the pixels of all ranks together
@@ -744,10 +785,13 @@ class Trainer:
 
     # -- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "schedules": self.schedules.state_dict(), "config": _plain(self.cfg),
-                "data": {"epoch": self.epoch, "position": self.position, "world_size": self.world_size},
-                "step": self.step, "rng": _rng_state(), "history": self.history}
+        state = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                 "schedules": self.schedules.state_dict(), "config": _plain(self.cfg),
+                 "data": {"epoch": self.epoch, "position": self.position, "world_size": self.world_size},
+                 "step": self.step, "rng": _rng_state(), "history": self.history}
+        if self.ema is not None:
+            state["ema"] = self.ema.state_dict()
+        return state
 
     def save(self, path=None) -> None:
         """Atomic checkpoint (rank 0 only): torch.save to a temporary file, then os.replace."""
@@ -767,6 +811,11 @@ class Trainer:
         self.model.load_state_dict(ck["model"])
         self.optimizer.load_state_dict(ck["optimizer"])
         self.schedules.load_state_dict(ck["schedules"])
+        if self.ema is not None:
+            if "ema" not in ck:
+                raise ConfigError(f"--resume: train.ema_decay is set but the checkpoint {path} has no weight average "
+                                  "(it was trained without one)")
+            self.ema.load_state_dict(ck["ema"])
         self.epoch, self.position = ck["data"]["epoch"], ck["data"]["position"]
         if self.position >= self.per_epoch:
             self.epoch, self.position = self.epoch + 1, 0
@@ -799,13 +848,14 @@ def _plain(obj):
     return obj
 
 
-def load_checkpoint(path, device=None):
+def load_checkpoint(path, device=None, average: bool = True):
     """Load a training checkpoint -> ``(model, config)`` for evaluation.
 
     ``model`` is the :class:`~nrs_lite.model.NRSModel` in eval mode (``predict(image)`` ->
     dict(depth (B,1,H,W) range, rays (B,3,H,W), ...), ``pose(target, context)`` ->
     ``T_ctx_from_tgt``), on ``device`` (default CPU); ``config`` the run's merged config dict
-    (``config["model"]`` holds camera_mode, height, width and the data's camera).
+    (``config["model"]`` holds camera_mode, height, width and the data's camera). A run trained with
+    ``train.ema_decay`` gives its weight average (``average=False``: the last weights).
     """
     path = Path(path)
     if not path.is_file():
@@ -813,6 +863,8 @@ def load_checkpoint(path, device=None):
     ck = torch.load(path, map_location="cpu", weights_only=True)
     cfg = ck["config"]
     state = ck["model"]
+    if average and "ema" in ck:
+        state = {**state, **{k: v for k, v in ck["ema"].items() if not k.startswith("_")}}
     model = NRSModel(cfg["model"], true_rays=state.get("true_rays"), true_valid=state.get("true_valid"))
     model.load_state_dict(state)
     model.eval()

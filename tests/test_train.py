@@ -165,6 +165,49 @@ def test_resume_continues_exactly(data, full_run, tmp_path):
     assert all(torch.equal(fa[k], fb[k]) for k in fa)
 
 
+def test_weight_average_follows_the_formula_resumes_exactly_and_is_what_evaluation_loads(data, tmp_path):
+    """train.ema_decay: after each step avg <- avg + w (weights - avg), w = 1 - min(decay, (1+n)/(10+n)),
+    checked against the weights recorded after every step; a run stopped and resumed ends with the same
+    average bit for bit; load_checkpoint gives the average (average=False: the last weights)."""
+    decay, snaps = 0.5, []
+    over = {"train.ema_decay": decay, "model.camera_mode": "oracle"}
+    record = lambda tr, row, out: snaps.append({k: v.detach().clone() for k, v in tr.model.state_dict().items()})  # noqa: E731
+    tr = Trainer(tiny(data, tmp_path / "full", **over), callback=record)
+    start = {k: v.detach().clone() for k, v in tr.model.state_dict().items()}
+    tr.train()
+    names = tr.ema.names
+    assert any(n.endswith("running_mean") for n in names) and "lambda_r" not in names
+    expected = {n: start[n].double() for n in names}
+    for n_update, snap in enumerate(snaps):
+        w = 1 - min(decay, (1 + n_update) / (10 + n_update))
+        for n in names:
+            expected[n] = expected[n] + w * (snap[n].double() - expected[n])
+    got = dict(zip(names, tr.ema.values))
+    for n in names:
+        assert torch.allclose(got[n].double(), expected[n], atol=1e-6, rtol=1e-5), n
+    moved = [n for n in names if not torch.equal(got[n], snaps[-1][n])]
+    assert moved, "the average equals the last weights: nothing was averaged"
+
+    part = Trainer(tiny(data, tmp_path / "part", **over, **{"train.stop_after": 2}))
+    part.train()
+    resumed = Trainer(tiny(data, tmp_path / "part", **over), resume=True)
+    resumed.train()
+    fa = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)["ema"]
+    fb = torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=True)["ema"]
+    assert fa.keys() == fb.keys() and all(torch.equal(fa[k], fb[k]) for k in fa)
+
+    averaged, _ = load_checkpoint(tmp_path / "full" / "checkpoint.pt")
+    last, _ = load_checkpoint(tmp_path / "full" / "checkpoint.pt", average=False)
+    for n in moved:
+        assert torch.equal(averaged.state_dict()[n], got[n]) and torch.equal(last.state_dict()[n], snaps[-1][n])
+
+    with pytest.raises(ConfigError, match="train.ema_decay: expected null or a number in \\(0, 1\\), got 1"):
+        Trainer(tiny(data, tmp_path / "bad", **{"train.ema_decay": 1}))
+    Trainer(tiny(data, tmp_path / "plain", **{"model.camera_mode": "oracle"})).train()  # no average in it
+    with pytest.raises(ConfigError, match="has no weight average"):
+        Trainer(tiny(data, tmp_path / "plain", **over), resume=True)
+
+
 def test_another_seed_gives_another_run(data, full_run, tmp_path):
     tr = Trainer(tiny(data, tmp_path / "c", seed=1))
     row, _ = tr.train_step(next(iter(tr._loader())))
