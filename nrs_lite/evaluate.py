@@ -301,7 +301,8 @@ def write_json(path, obj) -> None:
 
 
 def evaluate(
-    checkpoint, data, out=None, frames=None, batch_size: int = 4, device=None, progress: bool = True, crop=None
+    checkpoint, data, out=None, frames=None, batch_size: int = 4, device=None, progress: bool = True, crop=None,
+    average: bool = True,
 ) -> dict:
     """Load ``checkpoint`` (:func:`nrs_lite.train.load_checkpoint`), evaluate it on ``data``.
 
@@ -311,6 +312,8 @@ def evaluate(
         out: path of ``metrics.json`` to write (rays.npy etc. go beside it), or None.
         frames: frame indices to evaluate (list, ``"a:b"``...), e.g. the held-out frames.
         crop: ``"garg"`` for the KITTI depth protocol (Garg et al. crop), else None.
+        average: a run trained with ``train.ema_decay`` is evaluated with its weight average (the
+            default) or, with False, with its last weights (``"weights"`` in the result says which).
     Returns:
         the metrics dict (see the module docstring).
     """
@@ -319,7 +322,7 @@ def evaluate(
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint: expected a checkpoint file, got {checkpoint} (not found)")
-    model, config = load_checkpoint(checkpoint)
+    model, config = load_checkpoint(checkpoint, average=average)
     if device is not None:
         model = model.to(device)
     dataset = open_sequence(data, frames)
@@ -327,6 +330,8 @@ def evaluate(
     result = evaluate_model(model, dataset, out_dir=out_dir, batch_size=batch_size, progress=progress, crop=crop)
     result["camera_mode"] = _config_get(config, "camera_mode")
     result["checkpoint"] = str(checkpoint)
+    has_average = (config.get("train") or {}).get("ema_decay") is not None
+    result["weights"] = "average" if has_average and average else "last"
     result["data"] = str(data)
     if out is not None:
         write_json(out, result)
@@ -353,6 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--device", default=None, help="cpu | cuda (default: cpu)")
     p.add_argument("--crop", default=None, choices=["garg"], help="depth crop: garg (KITTI protocol)")
+    p.add_argument("--last-weights", action="store_true",
+                   help="a run trained with train.ema_decay: its last weights, not their average")
     return p
 
 
@@ -371,6 +378,7 @@ def main(args_or_argv=None) -> int:
             batch_size=getattr(args, "batch_size", 4),
             crop=getattr(args, "crop", None),
             device=getattr(args, "device", None),
+            average=not getattr(args, "last_weights", False),
         )
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}")

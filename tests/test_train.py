@@ -200,6 +200,12 @@ def test_weight_average_follows_the_formula_resumes_exactly_and_is_what_evaluati
     last, _ = load_checkpoint(tmp_path / "full" / "checkpoint.pt", average=False)
     for n in moved:
         assert torch.equal(averaged.state_dict()[n], got[n]) and torch.equal(last.state_dict()[n], snaps[-1][n])
+    from nrs_lite import evaluate
+
+    ck = tmp_path / "full" / "checkpoint.pt"
+    on_avg, on_last = (evaluate.evaluate(ck, data, frames=[2, 3], progress=False, average=a) for a in (True, False))
+    assert (on_avg["weights"], on_last["weights"]) == ("average", "last")
+    assert on_avg["depth"]["abs_rel"] != on_last["depth"]["abs_rel"]
 
     with pytest.raises(ConfigError, match="train.ema_decay: expected null or a number in \\(0, 1\\), got 1"):
         Trainer(tiny(data, tmp_path / "bad", **{"train.ema_decay": 1}))
