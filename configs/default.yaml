@@ -121,8 +121,9 @@ train:
                          # poses and depth learns their metric scale (fisheye table only: no depth normalisation there)
   ema_decay: null        # experimental: evaluate an exponential moving average of the weights (parameters and
                          # BatchNorm statistics), e.g. 0.998 (about the last 500 steps); null = the last weights
-                         # (the paper). On the fisheye table it made the pinhole 6-9 % better and the oracle
-                         # 6-26 % worse (docs/learning_the_ray_surface.md, "Held-out depth along training")
+                         # (the paper). On the fisheye table it made the pinhole 6-9 % better and two of the
+                         # oracle's three seeds 17-26 % worse (docs/learning_the_ray_surface.md, "Held-out
+                         # depth along training")
   checkpoint_every: 200  # steps between checkpoints (always one at the end)
   log_every: 10          # steps between rows of losses.csv
   num_workers: 0         # DataLoader workers (0 keeps runs bit-for-bit repeatable and resumable)
