@@ -401,19 +401,19 @@ class Plan(NamedTuple):
                 yield (r if k == 0 else {**r, "tag": f"{r['id']} seed {cfg['seed']}"}), cfg
 
 
-SEED_FOLDER = "{row}-seed{seed}"  # a row's later training seeds, beside its own folder
+SEED_SEP = "-seed"  # a row's later training seeds train in <row>-seed<k>, beside its own folder
 
 
 def seed_folder_name(row: str, seed: int) -> str:
     """The folder name of training seed ``seed`` of row folder ``row`` (``<row>-seed<k>``)."""
-    return SEED_FOLDER.format(row=row, seed=int(seed))
+    return f"{row}{SEED_SEP}{int(seed)}"
 
 
 def parse_seed_folder(name: str) -> tuple[str, int | None]:
     """(row, seed) of a row folder's name: ``nrs_dummy-seed2`` -> ("nrs_dummy", 2), the row's own
     folder ``nrs_dummy`` -> ("nrs_dummy", None) (its seed is its config's); the inverse of
     :func:`seed_folder_name`."""
-    row, sep, seed = name.rpartition("-seed")
+    row, sep, seed = name.rpartition(SEED_SEP)
     return (row, int(seed)) if sep and row and seed.isdigit() else (name, None)
 
 

@@ -387,15 +387,16 @@ class WeightAverage:
         self.updates += 1
 
     def state_dict(self) -> dict:
-        return {**dict(zip(self.names, self.values)), "_updates": torch.tensor(self.updates)}
+        """``{"tensors": {name: average}, "updates": n}``; ``tensors`` loads over a model's state dict."""
+        return {"tensors": dict(zip(self.names, self.values)), "updates": self.updates}
 
     def load_state_dict(self, state: dict) -> None:
-        missing = [n for n in self.names if n not in state]
+        missing = [n for n in self.names if n not in state["tensors"]]
         if missing:
             raise ValueError(f"weight average: expected every averaged tensor in the checkpoint, {missing[0]} is missing")
         for avg, name in zip(self.values, self.names):
-            avg.copy_(state[name])
-        self.updates = int(state["_updates"])
+            avg.copy_(state["tensors"][name])
+        self.updates = int(state["updates"])
 
 
 class Trainer:
@@ -864,7 +865,7 @@ def load_checkpoint(path, device=None, average: bool = True):
     cfg = ck["config"]
     state = ck["model"]
     if average and "ema" in ck:
-        state = {**state, **{k: v for k, v in ck["ema"].items() if not k.startswith("_")}}
+        state = {**state, **ck["ema"]["tensors"]}
     model = NRSModel(cfg["model"], true_rays=state.get("true_rays"), true_valid=state.get("true_valid"))
     model.load_state_dict(state)
     model.eval()

@@ -194,7 +194,9 @@ def test_weight_average_follows_the_formula_resumes_exactly_and_is_what_evaluati
     resumed.train()
     fa = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)["ema"]
     fb = torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=True)["ema"]
-    assert fa.keys() == fb.keys() and all(torch.equal(fa[k], fb[k]) for k in fa)
+    assert fa["updates"] == fb["updates"] == len(snaps)
+    ta, tb = fa["tensors"], fb["tensors"]
+    assert ta.keys() == tb.keys() == set(names) and all(torch.equal(ta[k], tb[k]) for k in ta)
 
     averaged, _ = load_checkpoint(tmp_path / "full" / "checkpoint.pt")
     last, _ = load_checkpoint(tmp_path / "full" / "checkpoint.pt", average=False)

@@ -26,9 +26,6 @@ train:
   checkpoint_every: 100
   progress: true
 schedules:
-  lambda_r:              # the residual blended in over steps 250-300 of the 1000, once depth and poses have trained
-    begin_fraction: 0.25 # under the template alone (the radial row's timing), not over the first half (the paper's
-    end_fraction: 0.3    # 10 of 20 epochs): at 1000 steps that ramp starts the residual on untrained networks. With
-                         # it RS-K failed in 2 seeds of 5 and RS-L in 1 of 5; blended in late no seed fails (RS-L:
-                         # five seeds on each of two machines, RS-K: five on one). docs/learning_the_ray_surface.md,
-                         # "The pinhole table's residual rows blended in late". Other tables keep the paper's ramp.
+  lambda_r:              # the residual blended in over steps 250-300 of the 1000, as in RS-L (nrs_dummy.yaml says why)
+    begin_fraction: 0.25
+    end_fraction: 0.3
