@@ -330,8 +330,7 @@ def evaluate(
     result = evaluate_model(model, dataset, out_dir=out_dir, batch_size=batch_size, progress=progress, crop=crop)
     result["camera_mode"] = _config_get(config, "camera_mode")
     result["checkpoint"] = str(checkpoint)
-    has_average = (config.get("train") or {}).get("ema_decay") is not None
-    result["weights"] = "average" if has_average and average else "last"
+    result["weights"] = model.weights
     result["data"] = str(data)
     if out is not None:
         write_json(out, result)

@@ -860,7 +860,8 @@ def load_checkpoint(path, device=None, average: bool = True):
     dict(depth (B,1,H,W) range, rays (B,3,H,W), ...), ``pose(target, context)`` ->
     ``T_ctx_from_tgt``), on ``device`` (default CPU); ``config`` the run's merged config dict
     (``config["model"]`` holds camera_mode, height, width and the data's camera). A run trained with
-    ``train.ema_decay`` gives its weight average (``average=False``: the last weights).
+    ``train.ema_decay`` gives its weight average (``average=False``: the last weights);
+    ``model.weights`` says which was loaded (``"average"`` or ``"last"``), from the checkpoint itself.
     """
     path = Path(path)
     if not path.is_file():
@@ -868,10 +869,12 @@ def load_checkpoint(path, device=None, average: bool = True):
     ck = torch.load(path, map_location="cpu", weights_only=True)
     cfg = ck["config"]
     state = ck["model"]
-    if average and "ema" in ck:
+    averaged = average and "ema" in ck
+    if averaged:
         state = {**state, **ck["ema"]["tensors"]}
     model = NRSModel(cfg["model"], true_rays=state.get("true_rays"), true_valid=state.get("true_valid"))
     model.load_state_dict(state)
+    model.weights = "average" if averaged else "last"
     model.eval()
     return model.to(device or "cpu"), cfg
 

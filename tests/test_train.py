@@ -208,6 +208,13 @@ def test_weight_average_follows_the_formula_resumes_exactly_and_is_what_evaluati
     on_avg, on_last = (evaluate.evaluate(ck, data, frames=[2, 3], progress=False, average=a) for a in (True, False))
     assert (on_avg["weights"], on_last["weights"]) == ("average", "last")
     assert on_avg["depth"]["abs_rel"] != on_last["depth"]["abs_rel"]
+    # "weights" says what was loaded, not what the config asked for: a checkpoint of an ema_decay run
+    # without its average (e.g. edited by hand) is evaluated, and reported, with its last weights
+    stripped = torch.load(ck, weights_only=True)
+    del stripped["ema"]
+    torch.save(stripped, tmp_path / "stripped.pt")
+    on_stripped = evaluate.evaluate(tmp_path / "stripped.pt", data, frames=[2, 3], progress=False)
+    assert on_stripped["weights"] == "last" and on_stripped["depth"] == on_last["depth"]
 
     with pytest.raises(ConfigError, match="train.ema_decay: expected null or a number in \\(0, 1\\), got 1"):
         Trainer(tiny(data, tmp_path / "bad", **{"train.ema_decay": 1}))
