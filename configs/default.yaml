@@ -67,6 +67,8 @@ model:
                          # rotation's output scale": the decoder's rays 22-25 deg instead of 26-35)
   num_scales: 1          # multi-scale depth outputs in the loss (monodepth2 uses 4; 1 is ~2x faster)
   pretrained: false      # ImageNet ResNet18 weights (need the torchvision cache or a network)
+  intrinsics: null       # pinhole_learned: null / per_frame = an intrinsics head on each image (Gordon et al. 2019);
+                         # global = one learned pinhole camera for the video (4 numbers at train.lr * train.ray_lr_scale)
   ray_residual: decoder  # nrs_known / nrs_dummy: decoder = per-frame tanh residual from the ray decoder (the paper);
                          # grid = one residual for the camera, a (H/cell x W/cell) grid upsampled bilinearly
                          # (experimental: on the fast fisheye table it moved the rays 37 -> 29-33 deg from the

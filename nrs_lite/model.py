@@ -13,7 +13,8 @@ Camera modes (config key ``camera_mode``), the rows of the paper's tables:
 ====================  ======================================================================
 ``pinhole_known``     true K from the data's meta.json; pinhole projection (eq. 2/3)
 ``pinhole_dummy``     f = (W/2, H/2), c = (W/2, H/2) (the paper's dummy calibration), pinhole
-``pinhole_learned``   K from :class:`~nrs_lite.networks.IntrinsicsHead` (Gordon et al. 2019)
+``pinhole_learned``   K from :class:`~nrs_lite.networks.IntrinsicsHead` (Gordon et al. 2019), or one
+                      learned K for the video (``model.intrinsics: global``)
 ``template_known``    PH-K: rays = template of the known K, no residual, softmax projection
 ``nrs_known``         RS-K: known-K template + learned residual, softmax projection
 ``nrs_dummy``         RS-L: dummy pinhole template + learned residual, softmax projection
@@ -38,7 +39,7 @@ import torch.nn.functional as F
 
 from nrs_lite import cameras, losses, projection, warp
 from nrs_lite.checks import is_int, is_number
-from nrs_lite.networks import DepthRayNet, PoseNet
+from nrs_lite.networks import DepthRayNet, PoseNet, dummy_intrinsics_logits, intrinsics_from_logits
 
 __all__ = ["CAMERA_MODES", "RAY_MODES", "ConfigError", "NRSModel", "RadialCamera", "RadialRays", "flip_rays", "flip_pose"]
 
@@ -49,6 +50,7 @@ RAY_MODES = ("template_known", "nrs_known", "nrs_dummy")
 POSE_ORDERS = ("pair", "temporal")  # model.pose_order, see NRSModel.pose
 #: model.ray_radial_projection (null = softmax): how a learned radial camera projects (NRSModel._camera)
 RADIAL_PROJECTIONS = ("softmax", "analytic", "template_analytic")
+INTRINSICS = ("per_frame", "global")
 _ANALYTIC = ("pinhole", "kannala_brandt", "unified")
 
 
@@ -296,7 +298,9 @@ class NRSModel(nn.Module):
     2018, see :meth:`forward`; ``normalized_depth``: normalise to a mean inverse depth of 1/this instead),
     ``depth_level_weight`` (a weight on each image's squared log mean inverse depth off that of
     ``init_depth``, or of sqrt(min * max)), ``init_depth`` (the untrained depth, :class:`DepthRayNet`),
-    ``pose_init`` (``zero``: :class:`PoseNet` starts with no motion), ``pose_rotation_scale`` (null: the
+    ``pose_init`` (``zero``: :class:`PoseNet` starts with no motion), ``intrinsics`` (``pinhole_learned``: null /
+    ``per_frame`` = :class:`~nrs_lite.networks.IntrinsicsHead` on each image, Gordon et al.; ``global`` = one
+    learned pinhole camera for the video, in the camera's learning-rate group), ``pose_rotation_scale`` (null: the
     angles scaled by 0.01 like the translation, Zhou et al.; else this scale on the angles), and, filled in from the data
     by the trainer, ``camera`` (the meta.json camera dict or None). ``true_rays``/``true_valid``
     (3,H,W)/(1,H,W) are needed by ``oracle`` without an analytic camera; they are stored as
@@ -388,10 +392,19 @@ class NRSModel(nn.Module):
             raise ConfigError(f"model.ray_grid_symmetry: expected null or 'vertical', got {self.grid_symmetry!r}")
         if self.grid_symmetry and learned and residual != "grid":
             raise ConfigError(f"model.ray_grid_symmetry: {self.grid_symmetry!r} needs model.ray_residual: grid, got {residual!r}")
+        # model.intrinsics (pinhole_learned): per_frame = IntrinsicsHead on each image (Gordon et al. 2019); global =
+        # one learned pinhole camera for the whole video, 4 parameters in the camera's lr group (train.ray_lr_scale)
+        intrinsics = self.config.get("intrinsics") or "per_frame"
+        if intrinsics not in INTRINSICS:
+            raise ConfigError(f"model.intrinsics: expected null or one of {INTRINSICS}, got {intrinsics!r}")
+        if intrinsics != "per_frame" and mode != "pinhole_learned":
+            raise ConfigError(f"model.intrinsics: {intrinsics} needs camera_mode pinhole_learned, got {mode!r}")
+        self.intrinsics_logits = (nn.Parameter(dummy_intrinsics_logits())
+                                  if mode == "pinhole_learned" and intrinsics == "global" else None)
         self.depth_net = DepthRayNet(
             min_depth=float(self.config.get("min_depth", 0.1)), max_depth=float(self.config.get("max_depth", 100.0)),
             num_scales=int(self.config.get("num_scales", 1)), ray_surface=learned and residual == "decoder",
-            intrinsics=mode == "pinhole_learned", pretrained=bool(self.config.get("pretrained", False)),
+            intrinsics=mode == "pinhole_learned" and self.intrinsics_logits is None, pretrained=bool(self.config.get("pretrained", False)),
             init_depth=self.init_depth)
         self.pose_net = PoseNet(zero_init=pose_init == "zero", rotation_scale=rotation_scale)
         # model.pose_net: split (experimental): the rotation from a second PoseNet of the same design, the
@@ -514,7 +527,10 @@ class NRSModel(nn.Module):
         return cameras.RaySurface(q)
 
     def ray_parameters(self) -> list:
-        """The ray surface's learned parameters (decoder, grid or radial camera; empty if none)."""
+        """The camera's learned parameters: the ray surface's (decoder, grid or radial camera) or the learned
+        pinhole's one camera (``model.intrinsics: global``); empty if none."""
+        if self.intrinsics_logits is not None:
+            return [self.intrinsics_logits]
         if self.depth_net.ray_decoder is not None:
             return list(self.depth_net.ray_decoder.parameters())
         if self.ray_radial is not None:
@@ -523,7 +539,7 @@ class NRSModel(nn.Module):
 
     @property
     def learns_rays(self) -> bool:
-        """True when the ray surface has learned parameters (nrs_known / nrs_dummy)."""
+        """True when the camera has learned parameters (nrs_known / nrs_dummy, pinhole_learned's global camera)."""
         return bool(self.ray_parameters())
 
     def predict(self, image: torch.Tensor, flipped: torch.Tensor | None = None, radial_analytic: bool = False) -> dict:
@@ -542,6 +558,9 @@ class NRSModel(nn.Module):
         B = image.shape[0]
         flipped = self._flip_mask(flipped, B, image.device)
         out = self.depth_net(image)
+        if self.intrinsics_logits is not None:  # model.intrinsics: global; a flipped image sees the camera mirrored
+            fx, fy, cx, cy = intrinsics_from_logits(self.intrinsics_logits[None].expand(B, 4), self.height, self.width).unbind(1)
+            out["intrinsics"] = torch.stack([fx, fy, torch.where(flipped, (self.width - 1) - cx, cx), cy], dim=1)
         cam = self._camera(out, flipped, B, image.device, image.dtype, radial_analytic)
         rays = cam.rays().expand(B, 3, self.height, self.width)
         # pinhole modes predict z-depth (eq. 2): range = z / Q_z; ray modes predict range (eq. 7)

@@ -21,7 +21,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 import torchvision
 
-__all__ = ["ResNetEncoder", "Decoder", "DepthRayNet", "PoseNet", "IntrinsicsHead", "check_image"]
+__all__ = ["ResNetEncoder", "Decoder", "DepthRayNet", "PoseNet", "IntrinsicsHead", "intrinsics_from_logits",
+           "dummy_intrinsics_logits", "check_image"]
 
 # ImageNet-like normalisation used by monodepth2 for its ResNet encoder.
 _MEAN, _STD = 0.45, 0.225
@@ -143,18 +144,31 @@ class IntrinsicsHead(nn.Module):
         super().__init__()
         self.fc = nn.Conv2d(in_channels, 4, kernel_size=1)
         with torch.no_grad():
-            inv_softplus_half = math.log(math.expm1(0.5))
-            self.fc.bias.copy_(torch.tensor([inv_softplus_half, inv_softplus_half, 0.0, 0.0]))
+            self.fc.bias.copy_(dummy_intrinsics_logits())
         # A small random weight keeps the head image-dependent without moving its start point.
         nn.init.normal_(self.fc.weight, std=1e-4)
 
     def forward(self, bottleneck: torch.Tensor, height: int, width: int) -> torch.Tensor:
-        x = self.fc(bottleneck.mean(dim=(2, 3), keepdim=True)).flatten(1)
-        fx = F.softplus(x[:, 0]) * width
-        fy = F.softplus(x[:, 1]) * height
-        cx = torch.sigmoid(x[:, 2]) * (width - 1)
-        cy = torch.sigmoid(x[:, 3]) * (height - 1)
-        return torch.stack([fx, fy, cx, cy], dim=1)
+        return intrinsics_from_logits(self.fc(bottleneck.mean(dim=(2, 3), keepdim=True)).flatten(1), height, width)
+
+
+def dummy_intrinsics_logits() -> torch.Tensor:
+    """The 4 logits that :func:`intrinsics_from_logits` maps to f = (W/2, H/2), c = image centre."""
+    inv_softplus_half = math.log(math.expm1(0.5))
+    return torch.tensor([inv_softplus_half, inv_softplus_half, 0.0, 0.0])
+
+
+def intrinsics_from_logits(x: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """(B,4) logits -> (B,4) pinhole (fx, fy, cx, cy) in pixels: ``fx = softplus(a) W``, ``fy = softplus(b) H``,
+    ``cx = sigmoid(c) (W-1)``, ``cy = sigmoid(d) (H-1)`` (:class:`IntrinsicsHead`; the one learned camera of
+    ``model.intrinsics: global``)."""
+    if x.dim() != 2 or x.shape[1] != 4:
+        raise ValueError(f"intrinsics logits: expected (B,4), got {tuple(x.shape)}")
+    fx = F.softplus(x[:, 0]) * width
+    fy = F.softplus(x[:, 1]) * height
+    cx = torch.sigmoid(x[:, 2]) * (width - 1)
+    cy = torch.sigmoid(x[:, 3]) * (height - 1)
+    return torch.stack([fx, fy, cx, cy], dim=1)
 
 
 class DepthRayNet(nn.Module):

@@ -1,10 +1,12 @@
 """DepthRayNet, PoseNet and IntrinsicsHead: shapes, output ranges, gradients, clear errors."""
 
+import math
+
 import pytest
 import torch
 
 from nrs_lite import networks
-from nrs_lite.networks import DepthRayNet, IntrinsicsHead, PoseNet
+from nrs_lite.networks import DepthRayNet, IntrinsicsHead, PoseNet, intrinsics_from_logits
 
 
 @pytest.mark.parametrize("num_scales", [1, 4])
@@ -50,6 +52,11 @@ def test_intrinsics_head_starts_at_dummy_calibration():
     assert torch.allclose(k[:, 1], torch.full((3,), 32.0), atol=0.5)
     assert torch.allclose(k[:, 2], torch.full((3,), 47.5), atol=0.5)
     assert torch.allclose(k[:, 3], torch.full((3,), 31.5), atol=0.5)
+    # the mapping by hand: softplus(0) = log 2, sigmoid(0) = 1/2
+    zero = intrinsics_from_logits(torch.zeros(1, 4), height=64, width=96)[0]
+    assert torch.allclose(zero, torch.tensor([96 * math.log(2), 64 * math.log(2), 47.5, 31.5]))
+    with pytest.raises(ValueError, match=r"expected \(B,4\), got \(2, 3\)"):
+        intrinsics_from_logits(torch.zeros(2, 3), height=64, width=96)
 
 
 def test_pose_net_output_is_small_six_dof():

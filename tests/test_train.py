@@ -462,6 +462,34 @@ def test_radial_camera_learns_at_the_ray_learning_rate(data, tmp_path):
     assert sum(len(g["params"]) for g in trainer.optimizer.param_groups) == len(list(trainer.model.parameters()))
 
 
+def test_global_intrinsics_are_one_learned_pinhole_at_the_camera_learning_rate(data, tmp_path):
+    over = {"model.camera_mode": "pinhole_learned", "model.intrinsics": "global", "train.ray_lr_scale": 50.0}
+    trainer = Trainer(tiny(data, tmp_path / "global", **over))
+    model = trainer.model
+    assert model.depth_net.intrinsics_head is None and tuple(model.intrinsics_logits.shape) == (4,)
+    groups = {g["name"]: g for g in trainer.optimizer.param_groups}
+    assert groups["ray_decoder"]["lr"] == pytest.approx(50.0 * groups["networks"]["lr"])
+    assert [id(p) for p in groups["ray_decoder"]["params"]] == [id(model.intrinsics_logits)]
+    # it starts at the dummy calibration (fx, fy) = (W/2, H/2), c at the image centre, for every image;
+    # a flipped image sees the same camera mirrored: cx -> W-1-cx
+    pred = model.predict(torch.rand(3, 3, 32, 64), flipped=torch.tensor([False, True, False]))
+    k = pred["intrinsics"]
+    assert torch.allclose(k[:, :2], torch.tensor([32.0, 16.0]).expand(3, 2), atol=1e-4)
+    assert torch.allclose(k[:, 3], torch.full((3,), 15.5)) and torch.allclose(k[:, 2], torch.full((3,), 31.5))
+    with torch.no_grad():
+        model.intrinsics_logits[2] += 1.0  # cx = sigmoid(1) * 63 = 46.06
+    k = model.predict(torch.rand(2, 3, 32, 64), flipped=torch.tensor([False, True]))["intrinsics"]
+    assert k[0, 2].item() == pytest.approx(63 / (1 + math.exp(-1))) and k[1, 2].item() == pytest.approx(63 - k[0, 2].item())
+    before = model.intrinsics_logits.detach().clone()
+    trainer.train()
+    assert not torch.equal(model.intrinsics_logits.detach(), before)  # the camera trains
+    for bad, what in (({"model.intrinsics": "per_image"}, "per_frame"),
+                      ({"model.intrinsics": "global", "model.camera_mode": "pinhole_dummy"}, "pinhole_learned")):
+        with pytest.raises(ConfigError) as info:
+            Trainer(tiny(data, tmp_path / "bad", **dict(over, **bad)))
+        assert "model.intrinsics" in _one_line(info.value) and what in _one_line(info.value)
+
+
 def test_grid_residual_is_one_surface_for_the_camera_and_follows_flips():
     cfg = {"camera_mode": "nrs_dummy", "height": 32, "width": 64, "ray_residual": "grid", "ray_grid_cell": 8}
     model = NRSModel(cfg)
