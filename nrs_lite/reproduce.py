@@ -353,8 +353,19 @@ def run_row(table: dict, row: dict, cfg: dict, progress: bool = True) -> dict:
 
 def software_versions() -> dict:
     """The versions a row's numbers depend on: one seed trains bit for bit the same only with the same
-    torch (and machine); on another torch the run goes another way, by as much as another seed."""
-    return {"torch": torch.__version__, "python": platform.python_version(), "nrs_lite": nrs_lite.__version__}
+    torch and CPU kernels (:func:`cpu_kernels`); on another the run goes another way, by as much as another seed."""
+    return {"torch": torch.__version__, "python": platform.python_version(), "nrs_lite": nrs_lite.__version__,
+            "cpu": cpu_kernels()}
+
+
+def cpu_kernels() -> str:
+    """The CPU instruction set torch's kernels use: ATen's capability (``AVX512``, ``AVX2``, ...), and the cap
+    ``ONEDNN_MAX_CPU_ISA`` puts on oneDNN's convolutions when set. On an AVX-512 CPU oneDNN's AVX-512
+    convolutions train other numbers than its AVX2 ones; ``ONEDNN_MAX_CPU_ISA=AVX2`` there trains what an AVX2
+    machine trains (README, "Two numerical paths")."""
+    isa = os.environ.get("ONEDNN_MAX_CPU_ISA")
+    cap = torch.backends.cpu.get_cpu_capability()
+    return f"{cap}, ONEDNN_MAX_CPU_ISA={isa}" if isa else cap
 
 
 def flatten(result: dict) -> dict:
@@ -588,6 +599,7 @@ def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this
                 "paper_row": r.get("paper_row"),
                 # the process that evaluated each seed (and trained it, unless it found the training finished)
                 "torch": sorted({(x.get("software") or {}).get("torch", "unrecorded") for x in runs}),
+                "cpu": sorted({(x.get("software") or {}).get("cpu", "unrecorded") for x in runs}),
             }
         )
         entry["no_depth_seeds"] = no_depth_seeds(runs)
@@ -803,7 +815,8 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         "(training + evaluation, all rows)",
         f"- paper: {summary.get('paper_source')}",
         f"- software: torch {', '.join(sorted({v for r in rows for v in r.get('torch') or ['unrecorded']}))} "
-        "(one seed repeats bit for bit only on the same torch and machine)",
+        f"(CPU kernels: {'; '.join(sorted({v for r in rows for v in r.get('cpu') or ['unrecorded']}))}; "
+        "one seed repeats bit for bit only on the same torch and kernels)",
         f"- depth: per-image median scaling, up to 80 m, evaluated as `{kind}`"
         + (" (range along the ray)" if kind == "range" else "")
         + "; `const. Abs Rel` is a median-scaled constant-depth prediction on the same pixels",

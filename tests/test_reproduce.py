@@ -103,6 +103,9 @@ def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monke
     mean_odom = {r["snippet_ate_mean_odometry"] for r in table["rows"]}
     assert len(mean_odom) == 1 and f'"Mean Odom." baseline) scores {reproduce._fmt(mean_odom.pop())}\n' in md
     assert f"software: torch {torch.__version__} " in md
+    # the CPU kernels the row trained with (ATen's capability; oneDNN's cap when ONEDNN_MAX_CPU_ISA is set)
+    assert row["software"]["cpu"] == reproduce.cpu_kernels() == table["rows"][0]["cpu"][0]
+    assert f"CPU kernels: {reproduce.cpu_kernels()}; " in md
     assert "held-out `val` drive (the same street from 300 m on; one stretch of it: `bench/diagnostics/heldout_drive.py`" in md
     # the table's targets, on the rows it has: the oracle and the radial camera are not in this one
     ratio = [t for t in table["targets"] if t["metric"] == "abs_rel"]
@@ -561,3 +564,10 @@ def test_the_tables_targets_name_their_rows_and_bad_targets_fail_in_one_line(tmp
         with pytest.raises(reproduce.ReproduceError, match="expected") as err:
             reproduce.load_table("dashcam", tmp_path)
         assert "\n" not in str(err.value)
+
+
+def test_cpu_kernels_name_atens_capability_and_onednns_cap(monkeypatch):
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA", raising=False)
+    assert reproduce.cpu_kernels() == torch.backends.cpu.get_cpu_capability()
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    assert reproduce.cpu_kernels() == f"{torch.backends.cpu.get_cpu_capability()}, ONEDNN_MAX_CPU_ISA=AVX2"
