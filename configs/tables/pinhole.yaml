@@ -23,9 +23,9 @@ rows:                  # in table order; paper: the paper's numbers for that row
     paper: {"abs_rel": 0.134, "sq_rel": 0.952, "rmse": 5.263, "a1": 0.832, "abs_rel_z": 0.134, "a1_z": 0.832}
     paper_row: "Table 1, NRS-ResNet RS-L (the paper's free ray surface; this row learns a radial one)"
   - id: pinhole_learned
-    label: "Learned pinhole (Gordon-style intrinsics)"
+    label: "Learned pinhole (one K for the video)"
     paper: {"abs_rel": 0.128, "sq_rel": 0.959, "rmse": 5.23, "a1": 0.845, "abs_rel_z": 0.128, "a1_z": 0.845}
-    paper_row: "Table 1, Gordon et al. L"
+    paper_row: "Table 1, Gordon et al. L (learned intrinsics)"
 targets:               # what this table's rows are measured against (README), checked on the medians over seeds (reproduce.check_targets)
   - {label: "RS-L Abs Rel within 10 % of PH-K, range", metric: abs_rel, rows: [nrs_dummy, nrs_radial], over: template_known, at_most: 1.1}
   - {label: "the same in z-depth (KITTI's kind of ground truth; paper: 0.134 / 0.137 = 0.98x)", metric: abs_rel_z, rows: [nrs_dummy, nrs_radial], over: template_known, at_most: 1.1}

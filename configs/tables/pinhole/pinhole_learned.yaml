@@ -1,4 +1,5 @@
-# Table 1, row "Learned pinhole (Gordon-style intrinsics)": camera_mode pinhole_learned on the synthetic pinhole street.
+# Table 1, row "Learned pinhole": camera_mode pinhole_learned on the synthetic pinhole street, one learned
+# pinhole K for the whole video (model.intrinsics: global; Gordon et al. 2019 predict it per frame, per_frame here).
 # A plain run config (merged over configs/default.yaml). `python -m nrs_lite reproduce` sets `out`
 # and `data.root` itself (results/pinhole/pinhole_learned/run and a data folder named after data.synthetic).
 out: results/pinhole/pinhole_learned/run
@@ -15,6 +16,9 @@ data:
     nod_deg: 3.0         # camera model observable (nrs_lite.synth.drive)
 model:
   camera_mode: pinhole_learned
+  intrinsics: global                  # one K (4 numbers) for the video: with the per-frame head (per_frame) fy fell
+                                      # to 10-11 px (true 48) and Abs Rel was 0.660 / 0.705 / 0.311 in three seeds
+                                      # (docs/learning_the_ray_surface.md, "One learned pinhole camera for the video")
   depth_normalization: mean_inverse   # the loss warps with depth scaled to a mean inverse depth of 1: without
                                      # it RS-L's depth ran to max_depth in both seeds after the pose-order fix
                                      # (docs/learning_the_ray_surface.md, "The pinhole RS-L row's depth went to max_depth")
@@ -22,6 +26,8 @@ model:
   init_depth: 3.16                    # normalised loss cannot see the level, and PH-K's seed 2 saturated at max_depth
                                       # without it (docs, "A third pinhole seed"; the anchor: "Auto-masking at the start")
 train:
+  ray_lr_scale: 100.0                 # the 4 numbers at 100x lr: at 1x Adam moves each by at most ~lr per step,
+                                      # 0.2 in 1000 steps, and fy's logit is 0.54 from the true 48 px
   steps: 1000
   checkpoint_every: 100
   progress: true
