@@ -16,8 +16,9 @@ data:
     nod_deg: 3.0         # camera model observable (nrs_lite.synth.drive)
 model:
   camera_mode: pinhole_learned
-  intrinsics: global                  # one K (4 numbers) for the video: with the per-frame head (per_frame) fy fell
-                                      # to 10-11 px (true 48) and Abs Rel was 0.660 / 0.705 / 0.311 in three seeds
+  intrinsics: global                  # one K (4 numbers) for the video, Abs Rel seeds 0-2: 0.255 / 0.247 / 0.278 (first
+                                      # path) and 0.231 / 0.210 / 0.446 (second); with the per-frame head (per_frame) fy
+                                      # fell to 10-11 px (true 48): 0.660 / 0.705 / 0.311 and 0.679 / 0.681 / 0.343
                                       # (docs/learning_the_ray_surface.md, "One learned pinhole camera for the video")
   depth_normalization: mean_inverse   # the loss warps with depth scaled to a mean inverse depth of 1: without
                                      # it RS-L's depth ran to max_depth in both seeds after the pose-order fix
