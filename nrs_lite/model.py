@@ -399,8 +399,7 @@ class NRSModel(nn.Module):
             raise ConfigError(f"model.intrinsics: expected null or one of {INTRINSICS}, got {intrinsics!r}")
         if intrinsics != "per_frame" and mode != "pinhole_learned":
             raise ConfigError(f"model.intrinsics: {intrinsics} needs camera_mode pinhole_learned, got {mode!r}")
-        self.intrinsics_logits = (nn.Parameter(dummy_intrinsics_logits())
-                                  if mode == "pinhole_learned" and intrinsics == "global" else None)
+        self.intrinsics_logits = nn.Parameter(dummy_intrinsics_logits()) if intrinsics == "global" else None
         self.depth_net = DepthRayNet(
             min_depth=float(self.config.get("min_depth", 0.1)), max_depth=float(self.config.get("max_depth", 100.0)),
             num_scales=int(self.config.get("num_scales", 1)), ray_surface=learned and residual == "decoder",

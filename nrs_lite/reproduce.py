@@ -598,8 +598,7 @@ def write_table(plan: Plan, row_results: dict, figures: bool = True, wall_s_this
                 "paper": r.get("paper"),
                 "paper_row": r.get("paper_row"),
                 # the process that evaluated each seed (and trained it, unless it found the training finished)
-                "torch": sorted({(x.get("software") or {}).get("torch", "unrecorded") for x in runs}),
-                "cpu": sorted({(x.get("software") or {}).get("cpu", "unrecorded") for x in runs}),
+                **{k: sorted({(x.get("software") or {}).get(k, "unrecorded") for x in runs}) for k in ("torch", "cpu")},
             }
         )
         entry["no_depth_seeds"] = no_depth_seeds(runs)
@@ -790,6 +789,10 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
     rows = summary["rows"]
     dm = summary["config"].get("data_meta", {})
     syn = summary["config"]["data"].get("synthetic") or {}
+
+    def recorded(key: str) -> list:  # the rows' software versions (torch, cpu), each once
+        return sorted({v for r in rows for v in r.get(key) or ["unrecorded"]})
+
     lines = [
         f"# {summary.get('title') or summary['table']}",
         "",
@@ -814,8 +817,7 @@ def render_markdown(summary: dict, figures: bool = True) -> str:
         f"(batch {rows[0].get('batch_size', '') if rows else ''}); wall time: {summary['wall_s'] / 60:.1f} min "
         "(training + evaluation, all rows)",
         f"- paper: {summary.get('paper_source')}",
-        f"- software: torch {', '.join(sorted({v for r in rows for v in r.get('torch') or ['unrecorded']}))} "
-        f"(CPU kernels: {'; '.join(sorted({v for r in rows for v in r.get('cpu') or ['unrecorded']}))}; "
+        f"- software: torch {', '.join(recorded('torch'))} (CPU kernels: {'; '.join(recorded('cpu'))}; "
         "one seed repeats bit for bit only on the same torch and kernels)",
         f"- depth: per-image median scaling, up to 80 m, evaluated as `{kind}`"
         + (" (range along the ray)" if kind == "range" else "")
