@@ -48,6 +48,36 @@ def test_every_table_config_loads(table, tmp_path):
     assert roots.pop().endswith(f"_pan{syn['pan_deg']:g}_nod{syn['nod_deg']:g}")
 
 
+# The paper (sec. 5): "all experiments used the same training hyper-parameters: Adam optimizer, with
+# beta1=0.9 and beta2=0.999; batch size of 4 with learning rate of 2e-4 for 20 epochs; the previous t-1
+# and subsequent t+1 images are used as temporal context; color jittering and horizontal flipping as
+# data augmentation; SSIM weight of alpha=0.85; and depth smoothness weight of lambda_d=0.001".
+SHARED = ("seed", "data.context", "data.stride", "data.synthetic", "augment", "train.steps", "train.batch_size",
+          "train.lr", "train.betas", "train.lr_decay_at", "train.lr_decay_factor", "train.ssim_alpha",
+          "train.smooth_weight")
+
+
+@pytest.mark.parametrize("table", reproduce.TABLES)
+def test_the_rows_of_a_table_share_the_papers_training_hyper_parameters(table, tmp_path):
+    # a row-to-row ratio compares cameras, not schedules: only the camera's own settings (its mode, its
+    # rays' learning rate and schedules) may differ within a table, in both profiles
+    spec = reproduce.load_table(table)
+
+    def get(cfg, dotted):
+        for part in dotted.split("."):
+            cfg = cfg[part]
+        return cfg
+
+    for fast in (False, True):
+        cfgs = {r["id"]: reproduce.row_config(spec, r, fast, "synthetic", [], tmp_path, tmp_path) for r in spec["rows"]}
+        for key in SHARED:
+            values = {row: json.dumps(get(cfg, key), sort_keys=True) for row, cfg in cfgs.items()}
+            assert len(set(values.values())) == 1, f"{table} (fast={fast}): {key} differs between rows: {values}"
+    cfg = next(iter(cfgs.values()))
+    assert (cfg["train"]["lr"], cfg["train"]["betas"], cfg["train"]["lr_decay_at"]) == (2e-4, [0.9, 0.999], None)
+    assert (cfg["train"]["ssim_alpha"], cfg["train"]["smooth_weight"], cfg["data"]["context"]) == (0.85, 0.001, [-1, 1])
+
+
 def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv("NRS_FAST", raising=False)  # the full profile (row folders without -fast)
     results, data = tmp_path / "results", tmp_path / "data"

@@ -2,7 +2,9 @@
 # experimental recipe of docs/learning_the_ray_surface.md (late update), NOT the paper's: one learned
 # radially symmetric central camera (model.RadialRays, 18 numbers) instead of the per-frame ray
 # decoder, its rays at 100x the learning rate, learned first through a 2-pitch ray kernel that ramps
-# to the joint projection's 1 pitch over 30-50 % of training, every lr x0.1 from 80 %.
+# to the joint projection's 1 pitch over 30-50 % of training, at the paper's constant learning rate,
+# as every row (until 2026-12-25 it alone took every lr x0.1 from 80 %;
+# docs/learning_the_ray_surface.md, "One schedule in every row").
 out: results/pinhole/nrs_radial/run
 data:
   root: data/synthetic/tables/pinhole_64x96_t160_v24_s0_pan8_nod3   # the folder reproduce derives from data.synthetic
@@ -29,7 +31,6 @@ train:
   checkpoint_every: 100
   progress: true
   ray_lr_scale: 100
-  lr_decay_at: 0.8
 schedules:
   lambda_r:
     start: 0.0
