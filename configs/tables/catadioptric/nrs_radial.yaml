@@ -14,7 +14,8 @@
 # (snippet ATE 0.924); so, five seeds 2026-12-24: 0.029 / 0.036 / 0.041 / 0.022 / 0.034, median 0.225x
 # the pinhole, against 0.039 / 0.042 / 0.066 / 0.924 / 0.028 (0.278x) with the template through eq.
 # 10. On a second machine (session 42) six seeds of six learned: 0.194x the pinhole (seed 5 alone:
-# 0.18x).
+# 0.18x). Those runs had the lr step; at the constant rate (2026-12-25, five seeds on each numerical
+# path) 0.214x / 0.232x.
 out: results/catadioptric/nrs_radial/run
 data:
   root: data/synthetic/tables/catadioptric_64x96_t160_v24_s0_pan8_nod3   # the folder reproduce derives from data.synthetic
