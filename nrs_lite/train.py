@@ -453,7 +453,7 @@ class Trainer:
         self._base_lrs = [g["lr"] for g in self.optimizer.param_groups]
         self.ema = None if tr.get("ema_decay") is None else WeightAverage(self.model, float(tr["ema_decay"]))
         # train.lr_decay_at: every lr x lr_decay_factor from this step on (monodepth2's step schedule)
-        # train.ray_lr_decay_at: the ray group's lr alone x lr_decay_factor from this step on
+        # train.ray_lr_decay_at: the camera group's lr alone x lr_decay_factor from this step on
         factor = 0.1 if tr.get("lr_decay_factor") is None else float(tr["lr_decay_factor"])
         at, ray_at = tr.get("lr_decay_at"), tr.get("ray_lr_decay_at")
         self._decay = (None if at is None else at * int(tr["steps"]),
@@ -486,10 +486,12 @@ class Trainer:
 
     # -- setup ---------------------------------------------------------------------------------
     def param_groups(self) -> list[dict]:
-        """Adam parameter groups: the ray-surface decoder (or the ``ray_residual`` grid / radial camera) at
-        ``train.lr * train.ray_lr_scale``, the rest at ``train.lr``. An experiment knob: the paper ramps
-        the residual in over 10 epochs (tens of thousands of steps), a CPU run has ~1k; measured on the
-        fast fisheye table, 10x and 50x saturated the tanh head and collapsed the rays (README)."""
+        """Adam parameter groups: ``camera``, the camera's learned parameters (``model.ray_parameters``: the
+        ray-surface decoder, the ``ray_residual`` grid or radial camera, or the learned pinhole's one K) at
+        ``train.lr * train.ray_lr_scale``, and ``networks``, the rest, at ``train.lr``. An experiment knob:
+        the paper ramps the residual in over 10 epochs (tens of thousands of steps), a CPU run has ~1k;
+        measured on the fast fisheye table, 10x and 50x saturated the tanh head and collapsed the rays
+        (README)."""
         tr = self.cfg["train"]
         lr, scale = float(tr["lr"]), float(tr.get("ray_lr_scale", 1.0))
         ray = self.model.ray_parameters()
@@ -497,7 +499,7 @@ class Trainer:
         rest = [p for p in self.model.parameters() if id(p) not in ray_ids]
         groups = [{"params": rest, "lr": lr, "name": "networks"}]
         if ray:
-            groups.append({"params": ray, "lr": lr * scale, "name": "ray_decoder"})
+            groups.append({"params": ray, "lr": lr * scale, "name": "camera"})
         return groups
 
     def _device(self) -> torch.device:
@@ -616,7 +618,7 @@ class Trainer:
         at, ray_at, factor = self._decay
         for group, base in zip(self.optimizer.param_groups, self._base_lrs):
             decays = (at is not None and self.step >= at) + (
-                group["name"] == "ray_decoder" and ray_at is not None and self.step >= ray_at)
+                group["name"] == "camera" and ray_at is not None and self.step >= ray_at)
             group["lr"] = base * factor ** decays
         self.optimizer.step()
         if self.ema is not None:
@@ -815,6 +817,8 @@ class Trainer:
                               f"this run has {self.world_size}")
         self.model.load_state_dict(ck["model"])
         self.optimizer.load_state_dict(ck["optimizer"])
+        for group, fresh in zip(self.optimizer.param_groups, self.param_groups()):
+            group["name"] = fresh["name"]  # a checkpoint before 2026-12-25 named the camera's group "ray_decoder"
         self.schedules.load_state_dict(ck["schedules"])
         if self.ema is not None:
             if "ema" not in ck:

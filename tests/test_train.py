@@ -416,12 +416,12 @@ def test_missing_data_is_one_line(tmp_path):
     assert "nowhere" in msg and "data.synthetic" in msg
 
 
-def test_ray_decoder_has_its_own_learning_rate(data, tmp_path):
+def test_the_camera_has_its_own_learning_rate_group(data, tmp_path):
     trainer = Trainer(tiny(data, tmp_path / "lr", **{"train.ray_lr_scale": 25.0}))
     groups = {g["name"]: g for g in trainer.optimizer.param_groups}
-    assert groups["ray_decoder"]["lr"] == pytest.approx(25.0 * groups["networks"]["lr"])
+    assert groups["camera"]["lr"] == pytest.approx(25.0 * groups["networks"]["lr"])
     ray = {id(p) for p in trainer.model.depth_net.ray_decoder.parameters()}
-    assert {id(p) for p in groups["ray_decoder"]["params"]} == ray
+    assert {id(p) for p in groups["camera"]["params"]} == ray
     assert not ray & {id(p) for p in groups["networks"]["params"]}
     n = sum(len(g["params"]) for g in trainer.optimizer.param_groups)
     assert n == len(list(trainer.model.parameters()))
@@ -437,16 +437,16 @@ def test_step_decay_scales_every_learning_rate_from_its_fraction_on(data, tmp_pa
     lrs = [float(r["lr"]) for r in read_log(tmp_path / "decay")]
     assert lrs == pytest.approx([2e-4] * 3 + [2e-5] * 2)  # steps 1-3 before 0.6 x 5, steps 4-5 after
     groups = {g["name"]: g["lr"] for g in trainer.optimizer.param_groups}
-    assert groups["ray_decoder"] == pytest.approx(10 * 2e-5)
+    assert groups["camera"] == pytest.approx(10 * 2e-5)
     # train.ray_lr_decay_at: the ray group alone, on top of the common decay
     ray_only = Trainer(tiny(data, tmp_path / "raydecay", **{"train.ray_lr_decay_at": 0.2, "train.ray_lr_scale": 10.0}))
     ray_only.train()
     assert [float(r["lr"]) for r in read_log(tmp_path / "raydecay")] == pytest.approx([2e-4] * 5)
     groups = {g["name"]: g["lr"] for g in ray_only.optimizer.param_groups}
-    assert groups["ray_decoder"] == pytest.approx(10 * 2e-4 * 0.1) and groups["networks"] == pytest.approx(2e-4)
+    assert groups["camera"] == pytest.approx(10 * 2e-4 * 0.1) and groups["networks"] == pytest.approx(2e-4)
     both = Trainer(tiny(data, tmp_path / "both", **dict(over, **{"train.ray_lr_decay_at": 0.2})))
     both.train()
-    assert {g["name"]: g["lr"] for g in both.optimizer.param_groups}["ray_decoder"] == pytest.approx(10 * 2e-4 * 0.01)
+    assert {g["name"]: g["lr"] for g in both.optimizer.param_groups}["camera"] == pytest.approx(10 * 2e-4 * 0.01)
     for bad in ({"train.lr_decay_at": 1.5}, {"train.lr_decay_at": 0.5, "train.lr_decay_factor": 0},
                 {"train.ray_lr_decay_at": -0.1}):
         with pytest.raises(ConfigError) as info:
@@ -454,11 +454,29 @@ def test_step_decay_scales_every_learning_rate_from_its_fraction_on(data, tmp_pa
         assert "lr_decay" in _one_line(info.value)
 
 
+def test_a_checkpoint_naming_the_camera_group_ray_decoder_resumes_with_its_decay(data, tmp_path):
+    """Checkpoints before 2026-12-25 named the camera's Adam group "ray_decoder": resumed, the group is
+    "camera" again and train.ray_lr_decay_at still reaches it (as in one uninterrupted run)."""
+    over = {"train.ray_lr_decay_at": 0.6, "train.ray_lr_scale": 10.0}
+    part = Trainer(tiny(data, tmp_path / "old", **over, **{"train.stop_after": 2}))
+    part.train()
+    ck = torch.load(tmp_path / "old" / "checkpoint.pt", weights_only=True)
+    ck["optimizer"]["param_groups"][1]["name"] = "ray_decoder"
+    torch.save(ck, tmp_path / "old" / "checkpoint.pt")
+    resumed = Trainer(tiny(data, tmp_path / "old", **over), resume=True)
+    assert [g["name"] for g in resumed.optimizer.param_groups] == ["networks", "camera"]
+    resumed.train()
+    whole = Trainer(tiny(data, tmp_path / "whole", **over))
+    whole.train()
+    lrs = [{g["name"]: g["lr"] for g in t.optimizer.param_groups} for t in (resumed, whole)]
+    assert lrs[0] == lrs[1] and lrs[0]["camera"] == pytest.approx(10 * 2e-4 * 0.1)
+
+
 def test_radial_camera_learns_at_the_ray_learning_rate(data, tmp_path):
     trainer = Trainer(tiny(data, tmp_path / "radial", **{"train.ray_lr_scale": 50.0, "model.ray_residual": "radial"}))
     groups = {g["name"]: g for g in trainer.optimizer.param_groups}
-    assert groups["ray_decoder"]["lr"] == pytest.approx(50.0 * groups["networks"]["lr"])
-    assert {id(p) for p in groups["ray_decoder"]["params"]} == {id(p) for p in trainer.model.ray_radial.parameters()}
+    assert groups["camera"]["lr"] == pytest.approx(50.0 * groups["networks"]["lr"])
+    assert {id(p) for p in groups["camera"]["params"]} == {id(p) for p in trainer.model.ray_radial.parameters()}
     assert sum(len(g["params"]) for g in trainer.optimizer.param_groups) == len(list(trainer.model.parameters()))
 
 
@@ -468,8 +486,8 @@ def test_global_intrinsics_are_one_learned_pinhole_at_the_camera_learning_rate(d
     model = trainer.model
     assert model.depth_net.intrinsics_head is None and tuple(model.intrinsics_logits.shape) == (4,)
     groups = {g["name"]: g for g in trainer.optimizer.param_groups}
-    assert groups["ray_decoder"]["lr"] == pytest.approx(50.0 * groups["networks"]["lr"])
-    assert [id(p) for p in groups["ray_decoder"]["params"]] == [id(model.intrinsics_logits)]
+    assert groups["camera"]["lr"] == pytest.approx(50.0 * groups["networks"]["lr"])
+    assert [id(p) for p in groups["camera"]["params"]] == [id(model.intrinsics_logits)]
     # it starts at the dummy calibration (fx, fy) = (W/2, H/2), c at the image centre, for every image;
     # a flipped image sees the same camera mirrored: cx -> W-1-cx
     pred = model.predict(torch.rand(3, 3, 32, 64), flipped=torch.tensor([False, True, False]))
