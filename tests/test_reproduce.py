@@ -73,9 +73,9 @@ def test_the_rows_of_a_table_share_the_papers_training_hyper_parameters(table, t
         for key in SHARED:
             values = {row: json.dumps(get(cfg, key), sort_keys=True) for row, cfg in cfgs.items()}
             assert len(set(values.values())) == 1, f"{table} (fast={fast}): {key} differs between rows: {values}"
-    cfg = next(iter(cfgs.values()))
-    assert (cfg["train"]["lr"], cfg["train"]["betas"], cfg["train"]["lr_decay_at"]) == (2e-4, [0.9, 0.999], None)
-    assert (cfg["train"]["ssim_alpha"], cfg["train"]["smooth_weight"], cfg["data"]["context"]) == (0.85, 0.001, [-1, 1])
+        cfg = next(iter(cfgs.values()))  # the paper's values, in each profile
+        assert (cfg["train"]["lr"], cfg["train"]["betas"], cfg["train"]["lr_decay_at"]) == (2e-4, [0.9, 0.999], None)
+        assert (cfg["train"]["ssim_alpha"], cfg["train"]["smooth_weight"], cfg["data"]["context"]) == (0.85, 0.001, [-1, 1])
 
 
 def test_tiny_table_writes_schema_then_skips_and_resumes(tmp_path, capsys, monkeypatch):
